@@ -1,0 +1,24 @@
+//! Keypoint distance-field (KDF) voting, the core of KDFNet, in pure Rust.
+//!
+//! A KDF stores, for every pixel, its 2D distance to a projected keypoint. Every pixel of the
+//! object mask is then a circle (centre = pixel, radius = distance) that passes through the
+//! keypoint; [`vote::vote`] finds the point most circles agree on with a RANSAC vote over circle
+//! intersections (KDFNet, Sec. III-B).
+//!
+//! Pixel coordinates are (x, y) = (column, row): the centre of pixel `[row i, col j]` is `(j, i)`.
+//! This crate has no Python dependency; `kdfvote-py` wraps it.
+
+pub mod circle;
+pub mod error;
+pub mod hypotheses;
+pub mod parallel;
+pub mod refine;
+pub mod rng;
+pub mod score;
+pub mod vote;
+
+pub use error::VoteError;
+pub use vote::{vote, FieldShape, KeypointVote, VoteParams};
+
+/// A 2D point (x, y) in pixels.
+pub type Point = [f64; 2];

@@ -1,0 +1,333 @@
+//! The distance vote for whole fields: voters from the mask, triplets, hypotheses, scores, argmax,
+//! optional refinement; parallel over batch × keypoints (and hypotheses inside each).
+
+use crate::error::VoteError;
+use crate::hypotheses::triplet_hypotheses;
+use crate::refine::refine;
+use crate::rng::{sample_without_replacement, triplets, Purpose, Stream};
+use crate::score::{check_threshold, Voters};
+use crate::Point;
+use rayon::prelude::*;
+
+/// Shape of a batch of fields (B, K, H, W); the mask is (B, H, W).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct FieldShape {
+    pub batch: usize,
+    pub keypoints: usize,
+    pub height: usize,
+    pub width: usize,
+}
+
+impl FieldShape {
+    fn pixels(&self) -> usize {
+        self.height * self.width
+    }
+}
+
+/// The vote's settings; see `kdfvote.vote` for their meaning.
+#[derive(Debug, Clone, PartialEq)]
+pub struct VoteParams {
+    pub n_voters: usize,
+    pub n_triplets: usize,
+    pub threshold: f64,
+    pub max_distance: Option<f64>,
+    pub refine: bool,
+    pub seed: u64,
+}
+
+impl Default for VoteParams {
+    fn default() -> Self {
+        VoteParams {
+            n_voters: 4096,
+            n_triplets: 1024,
+            threshold: 0.4,
+            max_distance: None,
+            refine: false,
+            seed: 0,
+        }
+    }
+}
+
+impl VoteParams {
+    pub fn validate(&self) -> Result<(), VoteError> {
+        if self.n_voters < 3 {
+            return Err(VoteError::Parameter {
+                arg: "n_voters",
+                expected: "an integer >= 3",
+                got: self.n_voters.to_string(),
+            });
+        }
+        if self.n_triplets < 1 {
+            return Err(VoteError::Parameter {
+                arg: "n_triplets",
+                expected: "an integer >= 1",
+                got: self.n_triplets.to_string(),
+            });
+        }
+        check_threshold(self.threshold)?;
+        if let Some(m) = self.max_distance {
+            if m.is_nan() || m <= 0.0 {
+                return Err(VoteError::Parameter {
+                    arg: "max_distance",
+                    expected: "None or a number > 0",
+                    got: m.to_string(),
+                });
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The outcome for one keypoint.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct KeypointVote {
+    /// NaN when fewer than 3 voters took part.
+    pub keypoint: Point,
+    /// Inliers of the winning hypothesis (before refinement).
+    pub score: i64,
+    /// Voters that took part.
+    pub n_voters: i64,
+    /// Set when `refine` is on.
+    pub covariance: Option<[[f64; 2]; 2]>,
+}
+
+/// Vote every field of `kdf` (B, K, H, W, row-major) over `mask` (B, H, W, nonzero = object).
+/// Returns B × K results in (b, k) order. Runs on the current rayon pool.
+pub fn vote(
+    kdf: &[f32],
+    mask: &[u8],
+    shape: FieldShape,
+    params: &VoteParams,
+) -> Result<Vec<KeypointVote>, VoteError> {
+    params.validate()?;
+    let hw = shape.pixels();
+    let expected = shape.batch * shape.keypoints * hw;
+    if kdf.len() != expected {
+        return Err(VoteError::Shape {
+            arg: "kdf",
+            expected: format!("{expected} values for {shape:?}"),
+            got: kdf.len().to_string(),
+        });
+    }
+    if mask.len() != shape.batch * hw {
+        return Err(VoteError::Shape {
+            arg: "mask",
+            expected: format!("{} values for {shape:?}", shape.batch * hw),
+            got: mask.len().to_string(),
+        });
+    }
+    check_distances(kdf, shape)?;
+    let object_pixels: Vec<Vec<u32>> = (0..shape.batch)
+        .into_par_iter()
+        .map(|b| {
+            let m = &mask[b * hw..(b + 1) * hw];
+            (0..hw as u32).filter(|&i| m[i as usize] != 0).collect()
+        })
+        .collect();
+    if let Some(b) = object_pixels.iter().position(|p| p.is_empty()) {
+        return Err(VoteError::EmptyMask { batch_index: b });
+    }
+    Ok((0..shape.batch * shape.keypoints)
+        .into_par_iter()
+        .map(|task| {
+            let b = task / shape.keypoints;
+            let field = &kdf[task * hw..(task + 1) * hw];
+            vote_one(field, &object_pixels[b], shape.width, task as u64, params)
+        })
+        .collect())
+}
+
+/// The first NaN, infinite or negative distance is an error naming its (b, k, y, x).
+fn check_distances(kdf: &[f32], shape: FieldShape) -> Result<(), VoteError> {
+    match kdf.par_iter().position_first(|v| !(v.is_finite() && *v >= 0.0)) {
+        None => Ok(()),
+        Some(i) => {
+            let hw = shape.pixels();
+            let (task, pix) = (i / hw, i % hw);
+            Err(VoteError::InvalidDistance {
+                arg: "kdf",
+                index: vec![
+                    task / shape.keypoints,
+                    task % shape.keypoints,
+                    pix / shape.width,
+                    pix % shape.width,
+                ],
+                value: kdf[i] as f64,
+            })
+        }
+    }
+}
+
+/// Vote one field: `object` lists the mask's pixels (row-major indices, ascending).
+pub fn vote_one(
+    field: &[f32],
+    object: &[u32],
+    width: usize,
+    task: u64,
+    params: &VoteParams,
+) -> KeypointVote {
+    let mut candidates: Vec<u32> = match params.max_distance {
+        Some(m) => object
+            .iter()
+            .copied()
+            .filter(|&i| (field[i as usize] as f64) < m)
+            .collect(),
+        None => object.to_vec(),
+    };
+    let voter_stream = Stream::new(params.seed, task, Purpose::Voters);
+    sample_without_replacement(&mut candidates, params.n_voters, &voter_stream);
+    let n = candidates.len();
+    if n < 3 {
+        return KeypointVote {
+            keypoint: [f64::NAN, f64::NAN],
+            score: 0,
+            n_voters: n as i64,
+            covariance: params.refine.then_some([[f64::NAN; 2]; 2]),
+        };
+    }
+    let points: Vec<Point> = candidates
+        .iter()
+        .map(|&i| [(i as usize % width) as f64, (i as usize / width) as f64])
+        .collect();
+    let radii: Vec<f64> = candidates.iter().map(|&i| field[i as usize] as f64).collect();
+
+    let triplet_stream = Stream::new(params.seed, task, Purpose::Triplets);
+    let hyps: Vec<Point> = triplets(n, params.n_triplets, &triplet_stream)
+        .into_iter()
+        .flat_map(|t| triplet_hypotheses(&points, &radii, t))
+        .collect();
+    let voters = Voters::new(&points, &radii, params.threshold);
+    let scores = voters.scores(&hyps);
+    // Argmax, lowest index on ties.
+    let (best, &score) = scores
+        .iter()
+        .enumerate()
+        .fold((0, &scores[0]), |acc, x| if x.1 > acc.1 { x } else { acc });
+    let winner = hyps[best];
+
+    let (keypoint, covariance) = if params.refine {
+        let (ip, ir): (Vec<Point>, Vec<f64>) = (0..n)
+            .filter(|&i| voters.is_inlier(i, winner))
+            .map(|i| (points[i], radii[i]))
+            .unzip();
+        let r = refine(winner, &ip, &ir);
+        (r.point, Some(r.covariance))
+    } else {
+        (winner, None)
+    };
+    KeypointVote {
+        keypoint,
+        score,
+        n_voters: n as i64,
+        covariance,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// An exact field for keypoint k over an h × w image.
+    fn field(k: Point, h: usize, w: usize) -> Vec<f32> {
+        (0..h * w)
+            .map(|i| {
+                let (x, y) = ((i % w) as f64, (i / w) as f64);
+                ((x - k[0]).powi(2) + (y - k[1]).powi(2)).sqrt() as f32
+            })
+            .collect()
+    }
+
+    fn disc_mask(h: usize, w: usize, c: Point, r: f64) -> Vec<u8> {
+        (0..h * w)
+            .map(|i| {
+                let (x, y) = ((i % w) as f64, (i / w) as f64);
+                ((x - c[0]).powi(2) + (y - c[1]).powi(2) < r * r) as u8
+            })
+            .collect()
+    }
+
+    fn shape(b: usize, k: usize, h: usize, w: usize) -> FieldShape {
+        FieldShape {
+            batch: b,
+            keypoints: k,
+            height: h,
+            width: w,
+        }
+    }
+
+    #[test]
+    fn exact_fields_inside_and_outside_the_image() {
+        let (h, w) = (64, 80);
+        let kps = [[30.25, 20.5], [-40.0, 100.0], [300.0, -250.0], [79.0, 63.0]];
+        let kdf: Vec<f32> = kps.iter().flat_map(|&k| field(k, h, w)).collect();
+        let mask = disc_mask(h, w, [40.0, 32.0], 20.0);
+        let res = vote(&kdf, &mask, shape(1, kps.len(), h, w), &VoteParams::default()).unwrap();
+        for (r, k) in res.iter().zip(kps) {
+            let err = ((r.keypoint[0] - k[0]).powi(2) + (r.keypoint[1] - k[1]).powi(2)).sqrt();
+            assert!(err < 0.01, "keypoint {k:?}: got {:?}", r.keypoint);
+            assert_eq!(r.n_voters, mask.iter().filter(|&&m| m != 0).count() as i64);
+        }
+    }
+
+    #[test]
+    fn same_result_for_any_thread_count() {
+        let (h, w) = (48, 48);
+        let kdf: Vec<f32> = field([20.0, 24.0], h, w)
+            .into_iter()
+            .enumerate()
+            .map(|(i, d)| d + ((i * 2654435761) % 97) as f32 / 97.0)
+            .collect();
+        let mask = disc_mask(h, w, [24.0, 24.0], 15.0);
+        let params = VoteParams {
+            n_voters: 200,
+            n_triplets: 300,
+            refine: true,
+            ..Default::default()
+        };
+        let run = |t| {
+            crate::parallel::pool(Some(t))
+                .unwrap()
+                .install(|| vote(&kdf, &mask, shape(1, 1, h, w), &params).unwrap())
+        };
+        assert_eq!(run(1), run(2));
+        assert_eq!(run(1), run(3));
+    }
+
+    #[test]
+    fn max_distance_leaves_too_few_voters() {
+        let (h, w) = (32, 32);
+        let kdf = field([500.0, 500.0], h, w);
+        let mask = vec![1u8; h * w];
+        let params = VoteParams {
+            max_distance: Some(10.0),
+            ..Default::default()
+        };
+        let r = vote(&kdf, &mask, shape(1, 1, h, w), &params).unwrap()[0];
+        assert!(r.keypoint[0].is_nan() && r.score == 0 && r.n_voters == 0);
+    }
+
+    #[test]
+    fn invalid_inputs_are_errors() {
+        let (h, w) = (8, 8);
+        let mut kdf = field([4.0, 4.0], h, w);
+        let mask = vec![1u8; h * w];
+        let s = shape(1, 1, h, w);
+        let p = VoteParams::default();
+        assert!(matches!(
+            vote(&kdf, &vec![0u8; h * w], s, &p),
+            Err(VoteError::EmptyMask { batch_index: 0 })
+        ));
+        assert!(matches!(vote(&kdf[1..], &mask, s, &p), Err(VoteError::Shape { arg: "kdf", .. })));
+        let bad = VoteParams { n_voters: 2, ..Default::default() };
+        assert!(matches!(vote(&kdf, &mask, s, &bad), Err(VoteError::Parameter { arg: "n_voters", .. })));
+        let bad = VoteParams { n_triplets: 0, ..Default::default() };
+        assert!(matches!(vote(&kdf, &mask, s, &bad), Err(VoteError::Parameter { arg: "n_triplets", .. })));
+        kdf[10] = f32::NAN;
+        match vote(&kdf, &mask, s, &p) {
+            Err(VoteError::InvalidDistance { index, .. }) => assert_eq!(index, vec![0, 0, 1, 2]),
+            other => panic!("{other:?}"),
+        }
+        kdf[10] = -1.0;
+        assert!(matches!(vote(&kdf, &mask, s, &p), Err(VoteError::InvalidDistance { .. })));
+    }
+}

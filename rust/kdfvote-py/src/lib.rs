@@ -1,0 +1,171 @@
+//! `kdfvote._core`: thin PyO3 wrappers over `kdfvote-core`. They only convert arrays, release the
+//! GIL and map errors; validation and the algorithm live in the core crate and `kdfvote.voting`.
+
+mod errors;
+
+use errors::{run_detached, CoreError};
+use kdfvote_core::{FieldShape, Point, VoteParams};
+use numpy::{
+    IntoPyArray, PyArray1, PyArray2, PyArray3, PyArray4, PyArrayMethods, PyReadonlyArray1,
+    PyReadonlyArray2, PyReadonlyArray3, PyReadonlyArray4, PyUntypedArrayMethods,
+};
+use pyo3::exceptions::PyValueError;
+use pyo3::prelude::*;
+
+fn points_from(arr: &PyReadonlyArray2<'_, f64>, arg: &str) -> PyResult<Vec<Point>> {
+    let s = arr.shape();
+    if s[1] != 2 {
+        return Err(PyValueError::new_err(format!(
+            "{arg}: expected shape (P, 2), got ({}, {})",
+            s[0], s[1]
+        )));
+    }
+    let flat = arr.as_slice()?;
+    Ok(flat.chunks_exact(2).map(|c| [c[0], c[1]]).collect())
+}
+
+/// Three hypotheses per triplet: (P, 2) points, (P,) radii, (N, 3) triplets -> (3N, 2).
+#[pyfunction]
+fn hypotheses<'py>(
+    py: Python<'py>,
+    points: PyReadonlyArray2<'py, f64>,
+    radii: PyReadonlyArray1<'py, f64>,
+    triplets: PyReadonlyArray2<'py, i64>,
+) -> PyResult<Bound<'py, PyArray2<f64>>> {
+    let pts = points_from(&points, "points")?;
+    let r = radii.as_slice()?.to_vec();
+    let ts = triplets.shape();
+    if ts[1] != 3 {
+        return Err(PyValueError::new_err(format!(
+            "triplets: expected shape (N, 3), got ({}, {})",
+            ts[0], ts[1]
+        )));
+    }
+    let t: Vec<[i64; 3]> = triplets
+        .as_slice()?
+        .chunks_exact(3)
+        .map(|c| [c[0], c[1], c[2]])
+        .collect();
+    let hyps = py
+        .detach(|| kdfvote_core::hypotheses::hypotheses(&pts, &r, &t))
+        .map_err(CoreError)?;
+    let n = hyps.len();
+    let flat: Vec<f64> = hyps.into_iter().flatten().collect();
+    Ok(flat.into_pyarray(py).reshape([n, 2])?)
+}
+
+/// Inlier counts: (M, 2) hypotheses, (P, 2) points, (P,) radii -> (M,) int64.
+#[pyfunction]
+#[pyo3(signature = (hyps, points, radii, threshold, *, num_threads=None))]
+fn score<'py>(
+    py: Python<'py>,
+    hyps: PyReadonlyArray2<'py, f64>,
+    points: PyReadonlyArray2<'py, f64>,
+    radii: PyReadonlyArray1<'py, f64>,
+    threshold: f64,
+    num_threads: Option<usize>,
+) -> PyResult<Bound<'py, PyArray1<i64>>> {
+    let h = points_from(&hyps, "hyps")?;
+    let pts = points_from(&points, "points")?;
+    let r = radii.as_slice()?.to_vec();
+    let out = run_detached(py, num_threads, || {
+        kdfvote_core::score::score(&h, &pts, &r, threshold)
+    })?;
+    Ok(out.into_pyarray(py))
+}
+
+type VoteArrays<'py> = (
+    Bound<'py, PyArray3<f64>>,
+    Bound<'py, PyArray2<i64>>,
+    Bound<'py, PyArray2<i64>>,
+    Option<Bound<'py, PyArray4<f64>>>,
+);
+
+/// The full vote on (B, K, H, W) float32 fields and a (B, H, W) uint8 mask, both C-contiguous.
+/// Returns keypoints (B, K, 2), scores (B, K), n_voters (B, K), covariance (B, K, 2, 2) or None.
+#[pyfunction]
+#[pyo3(signature = (kdf, mask, *, n_voters, n_triplets, threshold, max_distance, refine, seed, num_threads))]
+#[allow(clippy::too_many_arguments)]
+fn vote<'py>(
+    py: Python<'py>,
+    kdf: PyReadonlyArray4<'py, f32>,
+    mask: PyReadonlyArray3<'py, u8>,
+    n_voters: usize,
+    n_triplets: usize,
+    threshold: f64,
+    max_distance: Option<f64>,
+    refine: bool,
+    seed: u64,
+    num_threads: Option<usize>,
+) -> PyResult<VoteArrays<'py>> {
+    let s = kdf.shape();
+    let shape = FieldShape {
+        batch: s[0],
+        keypoints: s[1],
+        height: s[2],
+        width: s[3],
+    };
+    let m = mask.shape();
+    if m != [s[0], s[2], s[3]] {
+        return Err(PyValueError::new_err(format!(
+            "mask: expected shape ({}, {}, {}) to match kdf, got {:?}",
+            s[0], s[2], s[3], m
+        )));
+    }
+    let params = VoteParams {
+        n_voters,
+        n_triplets,
+        threshold,
+        max_distance,
+        refine,
+        seed,
+    };
+    let field = kdf.as_slice()?;
+    let object = mask.as_slice()?;
+    let results = run_detached(py, num_threads, || {
+        kdfvote_core::vote(field, object, shape, &params)
+    })?;
+
+    let (b, k) = (shape.batch, shape.keypoints);
+    let keypoints: Vec<f64> = results.iter().flat_map(|r| r.keypoint).collect();
+    let scores: Vec<i64> = results.iter().map(|r| r.score).collect();
+    let counts: Vec<i64> = results.iter().map(|r| r.n_voters).collect();
+    let covariance = if refine {
+        let c: Vec<f64> = results
+            .iter()
+            .flat_map(|r| r.covariance.unwrap_or([[f64::NAN; 2]; 2]).into_iter().flatten())
+            .collect();
+        Some(c.into_pyarray(py).reshape([b, k, 2, 2])?)
+    } else {
+        None
+    };
+    Ok((
+        keypoints.into_pyarray(py).reshape([b, k, 2])?,
+        scores.into_pyarray(py).reshape([b, k])?,
+        counts.into_pyarray(py).reshape([b, k])?,
+        covariance,
+    ))
+}
+
+/// Threads a vote uses when `num_threads` is None.
+#[pyfunction]
+fn default_threads() -> usize {
+    kdfvote_core::parallel::default_threads()
+}
+
+/// Registered with `os.register_at_fork(after_in_child=...)`: drop the parent's thread pools.
+#[pyfunction]
+fn _after_fork_in_child() {
+    kdfvote_core::parallel::forget_pools_after_fork();
+}
+
+#[pymodule]
+fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    m.add_function(wrap_pyfunction!(hypotheses, m)?)?;
+    m.add_function(wrap_pyfunction!(score, m)?)?;
+    m.add_function(wrap_pyfunction!(vote, m)?)?;
+    m.add_function(wrap_pyfunction!(default_threads, m)?)?;
+    m.add_function(wrap_pyfunction!(_after_fork_in_child, m)?)?;
+    Ok(())
+}
