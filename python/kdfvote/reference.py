@@ -12,7 +12,7 @@ import numpy as np
 from . import sampling
 from .voting import VoteResult, _VoteInputs, prepare_inputs
 
-__all__ = ["hypotheses", "intersect", "refine", "score", "vote"]
+__all__ = ["hypotheses", "intersect", "refine", "refine_winner", "score", "select_winner", "vote"]
 
 #: Centres closer than this (pixels) are coincident: their circles define no hypothesis.
 COINCIDENT_EPS = 1e-9
@@ -172,6 +172,51 @@ def refine(start: np.ndarray, points: np.ndarray, radii: np.ndarray) -> tuple[np
     return h, np.linalg.inv(jtj) * (c / (len(points) - 2))
 
 
+#: Band, in thresholds, of the second refinement round (as ``SECOND_ROUND_BAND`` in refine.rs).
+SECOND_ROUND_BAND = 2.0
+
+
+def refine_winner(
+    winner: np.ndarray, points: np.ndarray, radii: np.ndarray, threshold: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Gauss-Newton on the winner's inliers, then again on the voters within
+    ``SECOND_ROUND_BAND`` thresholds of the refined point (removes the bias of selecting inliers
+    around an estimate that is itself off)."""
+
+    def within(h, band):
+        return np.abs(np.linalg.norm(h - points, axis=1) - radii) < band
+
+    sel = within(winner, threshold)
+    p1, c1 = refine(winner, points[sel], radii[sel])
+    if np.isinf(c1[0, 0]):
+        return p1, c1
+    sel = within(p1, SECOND_ROUND_BAND * threshold)
+    p2, c2 = refine(p1, points[sel], radii[sel])
+    return (p1, c1) if np.isinf(c2[0, 0]) else (p2, c2)
+
+
+def inlier_sq_residuals(
+    hyps: np.ndarray, points: np.ndarray, radii: np.ndarray, threshold: float
+) -> np.ndarray:
+    """(M,) Σ (||h - p|| - D_p)² over the inliers of each hypothesis."""
+    d = np.linalg.norm(hyps[:, None, :] - points[None], axis=-1)
+    res = d - radii[None]
+    return np.where(np.abs(res) < threshold, res * res, 0.0).sum(1)
+
+
+def select_winner(
+    scores: np.ndarray, hyps: np.ndarray, points: np.ndarray, radii: np.ndarray, threshold: float
+) -> int:
+    """Index of the winner: most inliers; among equally many, least Σ residual² over its inliers;
+    then the lowest index."""
+    top = scores.max()
+    tied = np.flatnonzero(scores == top)
+    if len(tied) == 1 or top == 0:
+        return int(tied[0])
+    fits = inlier_sq_residuals(hyps[tied], points, radii, threshold)
+    return int(tied[np.argmin(fits)])  # argmin: first minimum
+
+
 def _vote_one(field: np.ndarray, object_pixels: np.ndarray, task: int, inp: _VoteInputs):
     width = field.shape[1]
     flat = field.reshape(-1).astype(np.float64)
@@ -187,12 +232,11 @@ def _vote_one(field: np.ndarray, object_pixels: np.ndarray, task: int, inp: _Vot
     trip = sampling.sample_triplets(n, inp.n_triplets, inp.seed, task)
     hyps = hypotheses(points, radii, trip)
     scores = score(hyps, points, radii, inp.threshold)
-    best = int(np.argmax(scores))  # first maximum: ties go to the lowest index
+    best = select_winner(scores, hyps, points, radii, inp.threshold)
     winner = hyps[best]
     cov = None
     if inp.refine:
-        inl = np.abs(np.linalg.norm(winner - points, axis=1) - radii) < inp.threshold
-        winner, cov = refine(winner, points[inl], radii[inl])
+        winner, cov = refine_winner(winner, points, radii, inp.threshold)
     return winner, int(scores[best]), n, cov
 
 

@@ -95,6 +95,38 @@ pub fn refine(start: Point, points: &[Point], radii: &[f64]) -> Refined {
     }
 }
 
+/// Band, in thresholds, of the second refinement round. The winner's inliers are selected around
+/// an estimate that is itself off by a fraction of a pixel, which biases the first fit towards it;
+/// re-selecting around the refined point with a wider band (the field's noise is often wider than
+/// the vote's threshold) removes most of that bias (see the README's refinement numbers).
+pub const SECOND_ROUND_BAND: f64 = 2.0;
+
+fn within(h: Point, points: &[Point], radii: &[f64], band: f64) -> (Vec<Point>, Vec<f64>) {
+    points
+        .iter()
+        .zip(radii)
+        .filter(|(p, &r)| (((h[0] - p[0]).powi(2) + (h[1] - p[1]).powi(2)).sqrt() - r).abs() < band)
+        .map(|(p, &r)| (*p, r))
+        .unzip()
+}
+
+/// Refine a vote's winner: Gauss-Newton on its inliers (residual < threshold), then again on the
+/// voters within [`SECOND_ROUND_BAND`] thresholds of the refined point.
+pub fn refine_winner(winner: Point, points: &[Point], radii: &[f64], threshold: f64) -> Refined {
+    let (ip, ir) = within(winner, points, radii, threshold);
+    let first = refine(winner, &ip, &ir);
+    if first.covariance[0][0].is_infinite() {
+        return first;
+    }
+    let (ip, ir) = within(first.point, points, radii, SECOND_ROUND_BAND * threshold);
+    let second = refine(first.point, &ip, &ir);
+    if second.covariance[0][0].is_infinite() {
+        first
+    } else {
+        second
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

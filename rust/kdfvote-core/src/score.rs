@@ -16,6 +16,7 @@ const HYPOTHESES_PER_TASK: usize = 64;
 pub struct Voters {
     x: Vec<f64>,
     y: Vec<f64>,
+    r: Vec<f64>,
     lo2: Vec<f64>,
     hi2: Vec<f64>,
 }
@@ -30,6 +31,7 @@ impl Voters {
         Voters {
             x: points.iter().map(|p| p[0]).collect(),
             y: points.iter().map(|p| p[1]).collect(),
+            r: radii.to_vec(),
             lo2,
             hi2,
         }
@@ -63,6 +65,18 @@ impl Voters {
             }
         }
         count_inliers_portable(self, h)
+    }
+
+    /// Σ (‖h − p‖ − D_p)² over the inliers of h: how well its supporters fit it.
+    pub fn inlier_sq_residuals(&self, h: Point) -> f64 {
+        let mut sum = 0.0;
+        for i in 0..self.len() {
+            if self.is_inlier(i, h) {
+                let d = ((h[0] - self.x[i]).powi(2) + (h[1] - self.y[i]).powi(2)).sqrt();
+                sum += (d - self.r[i]).powi(2);
+            }
+        }
+        sum
     }
 
     /// Scores of many hypotheses, in parallel on the current rayon pool.

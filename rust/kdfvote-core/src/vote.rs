@@ -3,7 +3,7 @@
 
 use crate::error::VoteError;
 use crate::hypotheses::triplet_hypotheses;
-use crate::refine::refine;
+use crate::refine::refine_winner;
 use crate::rng::{sample_without_replacement, triplets, Purpose, Stream};
 use crate::score::{check_threshold, Voters};
 use crate::Point;
@@ -198,19 +198,11 @@ pub fn vote_one(
         .collect();
     let voters = Voters::new(&points, &radii, params.threshold);
     let scores = voters.scores(&hyps);
-    // Argmax, lowest index on ties.
-    let (best, &score) = scores
-        .iter()
-        .enumerate()
-        .fold((0, &scores[0]), |acc, x| if x.1 > acc.1 { x } else { acc });
+    let (best, score) = select_winner(&scores, &hyps, &voters);
     let winner = hyps[best];
 
     let (keypoint, covariance) = if params.refine {
-        let (ip, ir): (Vec<Point>, Vec<f64>) = (0..n)
-            .filter(|&i| voters.is_inlier(i, winner))
-            .map(|i| (points[i], radii[i]))
-            .unzip();
-        let r = refine(winner, &ip, &ir);
+        let r = refine_winner(winner, &points, &radii, params.threshold);
         (r.point, Some(r.covariance))
     } else {
         (winner, None)
@@ -221,6 +213,29 @@ pub fn vote_one(
         n_voters: n as i64,
         covariance,
     }
+}
+
+/// The hypothesis with the most inliers. Among equally many, the one its inliers fit best (least
+/// Σ residual²), then the lowest index. The residual tie-break matters on clean fields: when the
+/// voters barely constrain one direction (a far keypoint, a thin object), many hypotheses collect
+/// every voter, and the first of them may be one from a near-tangent, ill-conditioned pair.
+pub fn select_winner(scores: &[i64], hyps: &[Point], voters: &Voters) -> (usize, i64) {
+    let top = *scores.iter().max().expect("at least one hypothesis");
+    let tied: Vec<usize> = (0..scores.len()).filter(|&i| scores[i] == top).collect();
+    if tied.len() == 1 || top == 0 {
+        return (tied[0], top);
+    }
+    let fits: Vec<f64> = tied
+        .par_iter()
+        .map(|&i| voters.inlier_sq_residuals(hyps[i]))
+        .collect();
+    let mut best = 0;
+    for j in 1..tied.len() {
+        if fits[j] < fits[best] {
+            best = j;
+        }
+    }
+    (tied[best], top)
 }
 
 #[cfg(test)]

@@ -1,0 +1,39 @@
+"""Typed stubs for the native module ``kdfvote._core`` (checked with ``mypy.stubtest``)."""
+
+import numpy as np
+import numpy.typing as npt
+
+__version__: str
+
+def hypotheses(
+    points: npt.NDArray[np.float64],
+    radii: npt.NDArray[np.float64],
+    triplets: npt.NDArray[np.int64],
+) -> npt.NDArray[np.float64]: ...
+def score(
+    hyps: npt.NDArray[np.float64],
+    points: npt.NDArray[np.float64],
+    radii: npt.NDArray[np.float64],
+    threshold: float,
+    *,
+    num_threads: int | None = None,
+) -> npt.NDArray[np.int64]: ...
+def vote(
+    kdf: npt.NDArray[np.float32],
+    mask: npt.NDArray[np.uint8],
+    *,
+    n_voters: int,
+    n_triplets: int,
+    threshold: float,
+    max_distance: float | None,
+    refine: bool,
+    seed: int,
+    num_threads: int | None,
+) -> tuple[
+    npt.NDArray[np.float64],
+    npt.NDArray[np.int64],
+    npt.NDArray[np.int64],
+    npt.NDArray[np.float64] | None,
+]: ...
+def default_threads() -> int: ...
+def _after_fork_in_child() -> None: ...

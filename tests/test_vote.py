@@ -1,0 +1,195 @@
+"""kdfvote.vote: the public API, shapes, dtypes, validation and backends."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import require
+from scenes import corrupt, disc, exact_field
+
+import kdfvote
+from kdfvote.voting import prepare_inputs
+
+H, W = 48, 64
+KPS = np.array([[20.5, 10.25], [70.0, -15.0], [31.0, 30.0]])
+
+
+@pytest.fixture
+def scene():
+    return exact_field(KPS, H, W), disc(H, W, (32, 24), 14)
+
+
+class TestVoteSmoke:
+    def test_result_fields(self, scene):
+        kdf, mask = scene
+        r = kdfvote.vote(kdf, mask)
+        assert r.keypoints.shape == (3, 2) and r.keypoints.dtype == np.float64
+        assert r.scores.shape == (3,) and r.scores.dtype == np.int64
+        assert r.n_voters.shape == (3,) and r.n_voters.dtype == np.int64
+        assert r.inlier_ratio.dtype == np.float64
+        np.testing.assert_allclose(r.inlier_ratio, r.scores / r.n_voters)
+        assert r.covariance is None
+        np.testing.assert_allclose(r.keypoints, KPS, atol=0.01)
+
+    def test_batched(self, scene):
+        kdf, mask = scene
+        kdf2 = np.stack([kdf, kdf[::-1].copy()])
+        r = kdfvote.vote(kdf2, np.stack([mask, mask]))
+        assert r.keypoints.shape == (2, 3, 2) and r.scores.shape == (2, 3)
+        np.testing.assert_allclose(r.keypoints[0], KPS, atol=0.01)
+        np.testing.assert_allclose(r.keypoints[1], KPS[::-1], atol=0.01)
+
+    def test_refine_gives_covariance(self, scene):
+        kdf, mask = scene
+        noisy = corrupt(kdf, np.random.default_rng(0), outliers=0.0)
+        r = kdfvote.vote(noisy, mask, refine=True)
+        assert r.covariance.shape == (3, 2, 2)
+        np.testing.assert_allclose(r.covariance, np.swapaxes(r.covariance, 1, 2))
+        assert np.all(np.linalg.eigvalsh(r.covariance) > 0)
+
+    def test_mask_dtypes_agree(self, scene):
+        kdf, mask = scene
+        ref = kdfvote.vote(kdf, mask).keypoints
+        for m in (mask.astype(np.uint8), mask.astype(np.int32) * 7, mask.astype(np.float32)):
+            np.testing.assert_array_equal(kdfvote.vote(kdf, m).keypoints, ref)
+
+    def test_other_float_dtypes_and_layouts(self, scene):
+        kdf, mask = scene
+        ref = kdfvote.vote(kdf, mask).keypoints
+        np.testing.assert_array_equal(kdfvote.vote(kdf.astype(np.float64), mask).keypoints, ref)
+        fortran = np.asfortranarray(kdf)
+        np.testing.assert_array_equal(kdfvote.vote(fortran, mask).keypoints, ref)
+
+    def test_float32_input_is_not_copied(self, scene):
+        kdf, mask = scene
+        inp = prepare_inputs(kdf, mask)
+        assert np.shares_memory(inp.kdf, kdf)
+        assert np.shares_memory(inp.mask, mask)
+
+
+class TestVoteTorch:
+    def test_cpu_tensors_without_copy(self, scene):
+        torch = require("torch")
+        kdf, mask = scene
+        tk, tm = torch.from_numpy(kdf), torch.from_numpy(mask)
+        inp = prepare_inputs(tk, tm)
+        assert inp.kdf.ctypes.data == tk.data_ptr()
+        r = kdfvote.vote(tk, tm)
+        np.testing.assert_array_equal(r.keypoints, kdfvote.vote(kdf, mask).keypoints)
+
+    def test_torch_backend_matches_native(self, scene):
+        torch = require("torch")
+        kdf, mask = scene
+        noisy = corrupt(kdf, np.random.default_rng(1))
+        for refine in (False, True):
+            a = kdfvote.vote(noisy, mask, refine=refine, n_voters=300, n_triplets=200)
+            b = kdfvote.vote(
+                torch.from_numpy(noisy), torch.from_numpy(mask), refine=refine, n_voters=300,
+                n_triplets=200, backend="torch",
+            )
+            np.testing.assert_allclose(b.keypoints, a.keypoints, atol=1e-6)
+            np.testing.assert_array_equal(b.scores, a.scores)
+            np.testing.assert_array_equal(b.n_voters, a.n_voters)
+
+    def test_requires_grad_tensor_is_accepted(self, scene):
+        torch = require("torch")
+        kdf, mask = scene
+        t = torch.from_numpy(kdf).clone().requires_grad_(True)
+        r = kdfvote.vote(t, torch.from_numpy(mask))
+        np.testing.assert_allclose(r.keypoints, KPS, atol=0.01)
+
+
+class TestVoteCardinality:
+    def test_few_voters_give_nan_not_error(self):
+        kdf = exact_field(np.array([[5.0, 5.0], [500.0, 500.0]]), 16, 16)
+        mask = np.ones((16, 16), bool)
+        r = kdfvote.vote(kdf, mask, max_distance=20.0)
+        assert np.all(np.isfinite(r.keypoints[0]))
+        assert np.all(np.isnan(r.keypoints[1]))
+        assert r.scores[1] == 0 and r.n_voters[1] == 0 and r.inlier_ratio[1] == 0.0
+
+    def test_max_distance_limits_voters(self):
+        kdf = exact_field(np.array([[8.0, 8.0]]), 32, 32)
+        mask = np.ones((32, 32), bool)
+        r = kdfvote.vote(kdf, mask, max_distance=6.0)
+        assert r.n_voters[0] == int((kdf[0] < 6.0).sum())
+        np.testing.assert_allclose(r.keypoints[0], [8.0, 8.0], atol=0.01)
+
+    def test_n_voters_subsamples(self, scene):
+        kdf, mask = scene
+        r = kdfvote.vote(kdf, mask, n_voters=100)
+        assert np.all(r.n_voters == 100)
+        r = kdfvote.vote(kdf, mask, n_voters=10**6)
+        assert np.all(r.n_voters == mask.sum())
+
+    def test_three_voter_minimum(self):
+        kdf = exact_field(np.array([[3.0, 4.0]]), 8, 8)
+        mask = np.zeros((8, 8), bool)
+        mask[0, 0] = mask[0, 7] = mask[7, 0] = True
+        r = kdfvote.vote(kdf, mask)
+        assert r.n_voters[0] == 3
+        np.testing.assert_allclose(r.keypoints[0], [3.0, 4.0], atol=1e-3)
+
+
+class TestVoteExceptions:
+    @pytest.mark.parametrize(
+        "kwargs, exc, word",
+        [
+            (dict(n_voters=2), ValueError, "n_voters"),
+            (dict(n_voters=3.5), TypeError, "n_voters"),
+            (dict(n_triplets=0), ValueError, "n_triplets"),
+            (dict(threshold=0.0), ValueError, "threshold"),
+            (dict(threshold=-1), ValueError, "threshold"),
+            (dict(threshold=float("nan")), ValueError, "threshold"),
+            (dict(threshold="1"), TypeError, "threshold"),
+            (dict(max_distance=0), ValueError, "max_distance"),
+            (dict(seed=-1), ValueError, "seed"),
+            (dict(num_threads=0), ValueError, "num_threads"),
+            (dict(refine="yes"), TypeError, "refine"),
+            (dict(backend="cuda"), ValueError, "backend"),
+        ],
+    )
+    def test_bad_settings(self, scene, kwargs, exc, word):
+        kdf, mask = scene
+        with pytest.raises(exc, match=word):
+            kdfvote.vote(kdf, mask, **kwargs)
+
+    @pytest.mark.parametrize("backend", ["native", "reference"])
+    def test_bad_values(self, scene, backend):
+        kdf, mask = scene
+        for bad in (np.nan, np.inf, -1.0):
+            k = kdf.copy()
+            k[1, 2, 3] = bad
+            with pytest.raises(ValueError, match=r"kdf.*\[0, 1, 2, 3\]"):
+                kdfvote.vote(k, mask, backend=backend)
+        with pytest.raises(ValueError, match="mask.*empty"):
+            kdfvote.vote(kdf, np.zeros_like(mask), backend=backend)
+
+    def test_bad_shapes(self, scene):
+        kdf, mask = scene
+        with pytest.raises(ValueError, match="kdf.*ndim"):
+            kdfvote.vote(kdf[0, 0], mask)
+        with pytest.raises(ValueError, match="mask"):
+            kdfvote.vote(kdf, mask[:-1])
+        with pytest.raises(ValueError, match="mask"):
+            kdfvote.vote(kdf, mask[None])
+        with pytest.raises(ValueError, match="kdf.*K = 0"):
+            kdfvote.vote(kdf[:0], mask)
+        with pytest.raises(ValueError, match="mask"):
+            kdfvote.vote(np.stack([kdf, kdf]), np.stack([mask, mask, mask]))
+
+    def test_bad_types(self, scene):
+        kdf, mask = scene
+        with pytest.raises(TypeError, match="kdf"):
+            kdfvote.vote(kdf.astype(np.complex64), mask)
+        with pytest.raises(TypeError, match="kdf"):
+            kdfvote.vote(np.full(kdf.shape, "a"), mask)
+        with pytest.raises(TypeError, match="kdf"):
+            kdfvote.vote("field", mask)
+        with pytest.raises(TypeError, match="mask"):
+            kdfvote.vote(kdf, mask.astype(object))
+
+    def test_empty_mask_in_batch_names_index(self, scene):
+        kdf, mask = scene
+        with pytest.raises(ValueError, match="mask 1 is empty"):
+            kdfvote.vote(np.stack([kdf, kdf]), np.stack([mask, np.zeros_like(mask)]))
