@@ -59,6 +59,10 @@ impl Voters {
     pub fn count_inliers(&self, h: Point) -> i64 {
         #[cfg(target_arch = "x86_64")]
         {
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                // SAFETY: the CPU supports AVX-512F, checked just above.
+                return unsafe { count_inliers_avx512(self, h) };
+            }
             if std::arch::is_x86_feature_detected!("avx2") {
                 // SAFETY: the CPU supports AVX2, checked just above.
                 return unsafe { count_inliers_avx2(self, h) };
@@ -79,13 +83,35 @@ impl Voters {
         sum
     }
 
+    /// Inlier counts of four hypotheses in one pass over the voters (each voter is loaded once).
+    #[inline]
+    pub fn count_inliers4(&self, h: [Point; 4]) -> [i64; 4] {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                // SAFETY: the CPU supports AVX-512F, checked just above.
+                return unsafe { count4_avx512(self, h) };
+            }
+            if std::arch::is_x86_feature_detected!("avx2") {
+                // SAFETY: the CPU supports AVX2, checked just above.
+                return unsafe { count4_avx2(self, h) };
+            }
+        }
+        count4_portable(self, h)
+    }
+
     /// Scores of many hypotheses, in parallel on the current rayon pool.
     pub fn scores(&self, hyps: &[Point]) -> Vec<i64> {
         let mut out = vec![0i64; hyps.len()];
         out.par_chunks_mut(HYPOTHESES_PER_TASK)
             .zip(hyps.par_chunks(HYPOTHESES_PER_TASK))
             .for_each(|(o, h)| {
-                for (o, &h) in o.iter_mut().zip(h) {
+                let mut o4 = o.chunks_exact_mut(4);
+                let mut h4 = h.chunks_exact(4);
+                for (o, h) in (&mut o4).zip(&mut h4) {
+                    o.copy_from_slice(&self.count_inliers4([h[0], h[1], h[2], h[3]]));
+                }
+                for (o, &h) in o4.into_remainder().iter_mut().zip(h4.remainder()) {
                     *o = self.count_inliers(h);
                 }
             });
@@ -106,10 +132,43 @@ fn count_inliers_portable(v: &Voters, h: Point) -> i64 {
     n
 }
 
+#[inline(always)]
+fn count4_portable(v: &Voters, h: [Point; 4]) -> [i64; 4] {
+    let mut n = [0i64; 4];
+    for (((&x, &y), &lo2), &hi2) in v.x.iter().zip(&v.y).zip(&v.lo2).zip(&v.hi2) {
+        for j in 0..4 {
+            let dx = h[j][0] - x;
+            let dy = h[j][1] - y;
+            let d2 = dx * dx + dy * dy;
+            n[j] += ((d2 > lo2) & (d2 < hi2)) as i64;
+        }
+    }
+    n
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn count4_avx2(v: &Voters, h: [Point; 4]) -> [i64; 4] {
+    count4_portable(v, h)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn count4_avx512(v: &Voters, h: [Point; 4]) -> [i64; 4] {
+    count4_portable(v, h)
+}
+
 /// The same loop compiled for AVX2; chosen at run time so the wheel still runs on older CPUs.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 unsafe fn count_inliers_avx2(v: &Voters, h: Point) -> i64 {
+    count_inliers_portable(v, h)
+}
+
+/// Eight f64 lanes where the CPU has them; same arithmetic, so the same counts.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn count_inliers_avx512(v: &Voters, h: Point) -> i64 {
     count_inliers_portable(v, h)
 }
 
@@ -171,6 +230,18 @@ mod tests {
                 assert_eq!(g, naive(*h, &points, &radii, t));
             }
         }
+    }
+
+    #[test]
+    fn blocked_kernel_matches_single_kernel() {
+        let points: Vec<Point> = (0..101).map(|i| [(i % 9) as f64, (i / 9) as f64]).collect();
+        let radii: Vec<f64> = (0..101).map(|i| (i % 7) as f64).collect();
+        let v = Voters::new(&points, &radii, 0.5);
+        // 11 hypotheses: two blocks of four and a remainder of three.
+        let hyps: Vec<Point> = (0..11).map(|i| [i as f64 * 0.7, 3.0 - i as f64 * 0.3]).collect();
+        let want: Vec<i64> = hyps.iter().map(|&h| v.count_inliers(h)).collect();
+        assert_eq!(v.scores(&hyps), want);
+        assert!(want.iter().any(|&c| c > 0));
     }
 
     #[test]
