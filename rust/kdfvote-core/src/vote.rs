@@ -139,7 +139,20 @@ pub fn vote(
 
 /// The first NaN, infinite or negative distance is an error naming its (b, k, y, x).
 fn check_distances(kdf: &[f32], shape: FieldShape) -> Result<(), VoteError> {
-    match kdf.par_iter().position_first(|v| !(v.is_finite() && *v >= 0.0)) {
+    // Plain scans over large chunks: a per-element parallel search is many times slower.
+    const CHUNK: usize = 1 << 16;
+    let bad = kdf
+        .par_chunks(CHUNK)
+        .enumerate()
+        .filter_map(|(c, chunk)| {
+            let valid = |v: &f32| v.is_finite() && *v >= 0.0;
+            if chunk.iter().all(valid) {
+                return None;
+            }
+            chunk.iter().position(|v| !valid(v)).map(|i| c * CHUNK + i)
+        })
+        .min();
+    match bad {
         None => Ok(()),
         Some(i) => {
             let hw = shape.pixels();
