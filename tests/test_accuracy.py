@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from scenes import blob, corrupt, disc, exact_field, stick
 
 import kdfvote
+
+from scenes import blob, corrupt, disc, exact_field, stick
 
 H, W = 256, 256
 RNG = np.random.default_rng(1234)

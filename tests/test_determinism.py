@@ -7,9 +7,10 @@ import sys
 import textwrap
 
 import numpy as np
-from scenes import blob, corrupt, exact_field
 
 import kdfvote
+
+from scenes import blob, corrupt, exact_field
 
 H, W = 96, 96
 

@@ -43,7 +43,9 @@ def _synthetic_scene(size: int, n_keypoints: int, sigma: float, outliers: float,
 def _demo(args: argparse.Namespace) -> int:
     import kdfvote
 
-    kdf, mask, kps = _synthetic_scene(args.size, args.keypoints, args.sigma, args.outliers, args.seed)
+    kdf, mask, kps = _synthetic_scene(
+        args.size, args.keypoints, args.sigma, args.outliers, args.seed
+    )
     print(
         f"synthetic scene: {args.keypoints} keypoints, {args.size}x{args.size} fields, "
         f"{int(mask.sum())} object pixels, noise {args.sigma} px, {args.outliers:.0%} outliers"
@@ -54,7 +56,7 @@ def _demo(args: argparse.Namespace) -> int:
     err = np.linalg.norm(res.keypoints - kps, axis=1)
     print(f"{'k':>3} {'true x':>9} {'true y':>9} {'voted x':>9} {'voted y':>9} {'err px':>7} "
           f"{'inliers':>8}")
-    for i, (t, v, e, r) in enumerate(zip(kps, res.keypoints, err, res.inlier_ratio)):
+    for i, (t, v, e, r) in enumerate(zip(kps, res.keypoints, err, res.inlier_ratio, strict=True)):
         print(f"{i:>3} {t[0]:9.2f} {t[1]:9.2f} {v[0]:9.2f} {v[1]:9.2f} {e:7.3f} {r:8.1%}")
     print(f"median error {np.median(err):.3f} px, max {err.max():.3f} px; "
           f"vote took {1e3 * dt:.1f} ms ({kdfvote._core.default_threads()} threads)")

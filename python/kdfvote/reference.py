@@ -82,7 +82,9 @@ def hypotheses(points: np.ndarray, radii: np.ndarray, triplets: np.ndarray) -> n
     if points.ndim != 2 or points.shape[1] != 2:
         raise ValueError(f"points: expected shape (P, 2), got {points.shape}")
     if radii.shape != (len(points),):
-        raise ValueError(f"radii: expected shape ({len(points)},) to match points, got {radii.shape}")
+        raise ValueError(
+            f"radii: expected shape ({len(points)},) to match points, got {radii.shape}"
+        )
     if triplets.ndim != 2 or triplets.shape[1] != 3:
         raise ValueError(f"triplets: expected shape (N, 3), got {triplets.shape}")
     if triplets.size and (triplets.min() < 0 or triplets.max() >= len(points)):
@@ -114,7 +116,9 @@ def score(hyps: np.ndarray, points: np.ndarray, radii: np.ndarray, threshold: fl
     points = np.asarray(points, dtype=np.float64)
     radii = np.asarray(radii, dtype=np.float64)
     if radii.shape != (len(points),):
-        raise ValueError(f"radii: expected shape ({len(points)},) to match points, got {radii.shape}")
+        raise ValueError(
+            f"radii: expected shape ({len(points)},) to match points, got {radii.shape}"
+        )
     out = np.empty(len(hyps), dtype=np.int64)
     for start in range(0, len(hyps), 256):  # chunks bound the (chunk, P) temporaries
         h = hyps[start : start + 256, None, :]
@@ -138,7 +142,9 @@ def _normal_equations(
     return j.T @ j, j.T @ (d[keep] - radii[keep])
 
 
-def refine(start: np.ndarray, points: np.ndarray, radii: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def refine(
+    start: np.ndarray, points: np.ndarray, radii: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """Gauss-Newton on Σ(||h - p|| - D_p)² over inlier voters, from ``start``.
 
     Returns:

@@ -67,7 +67,7 @@ def sample_voters(candidates: np.ndarray, n_voters: int, seed: int, task: int) -
     i = np.arange(n_voters)
     j = i + below(key, i, n - i)
     out = candidates.copy()
-    for a, b in zip(i.tolist(), j.tolist()):
+    for a, b in zip(i.tolist(), j.tolist(), strict=True):
         out[a], out[b] = out[b], out[a]
     return out[:n_voters]
 

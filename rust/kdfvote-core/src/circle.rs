@@ -61,7 +61,14 @@ pub fn circle_residual(h: Point, c: Point, r: f64) -> f64 {
 /// The hypothesis of the pair (c1, r1), (c2, r2) judged by the third circle (c3, r3): of two
 /// intersections, the one closer to the third circle (the first on a tie); `None` when the centres
 /// coincide.
-pub fn pair_hypothesis(c1: Point, r1: f64, c2: Point, r2: f64, c3: Point, r3: f64) -> Option<Point> {
+pub fn pair_hypothesis(
+    c1: Point,
+    r1: f64,
+    c2: Point,
+    r2: f64,
+    c3: Point,
+    r3: f64,
+) -> Option<Point> {
     match intersect(c1, r1, c2, r2) {
         Intersection::Two(a, b) => {
             if circle_residual(b, c3, r3) < circle_residual(a, c3, r3) {
@@ -146,8 +153,14 @@ mod tests {
 
     #[test]
     fn coincident_centres_give_nothing() {
-        assert_eq!(intersect([1.0, 2.0], 3.0, [1.0, 2.0], 3.0), Intersection::Coincident);
-        assert_eq!(pair_hypothesis([1.0, 2.0], 3.0, [1.0, 2.0], 4.0, [0.0, 0.0], 1.0), None);
+        assert_eq!(
+            intersect([1.0, 2.0], 3.0, [1.0, 2.0], 3.0),
+            Intersection::Coincident
+        );
+        assert_eq!(
+            pair_hypothesis([1.0, 2.0], 3.0, [1.0, 2.0], 4.0, [0.0, 0.0], 1.0),
+            None
+        );
     }
 
     #[test]

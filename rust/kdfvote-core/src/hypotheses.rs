@@ -11,8 +11,10 @@ use crate::Point;
 pub fn triplet_hypotheses(points: &[Point], radii: &[f64], t: [usize; 3]) -> [Point; 3] {
     let [i1, i2, i3] = t;
     let h = |a: usize, b: usize, c: usize| {
-        pair_hypothesis(points[a], radii[a], points[b], radii[b], points[c], radii[c])
-            .unwrap_or([f64::NAN, f64::NAN])
+        pair_hypothesis(
+            points[a], radii[a], points[b], radii[b], points[c], radii[c],
+        )
+        .unwrap_or([f64::NAN, f64::NAN])
     };
     [h(i1, i2, i3), h(i2, i3, i1), h(i3, i1, i2)]
 }
@@ -64,7 +66,10 @@ mod tests {
         let hyps = hypotheses(&points, &radii, &[[0, 1, 2]]).unwrap();
         assert_eq!(hyps.len(), 3);
         for h in hyps {
-            assert!((h[0] - k[0]).abs() < 1e-9 && (h[1] - k[1]).abs() < 1e-9, "{h:?}");
+            assert!(
+                (h[0] - k[0]).abs() < 1e-9 && (h[1] - k[1]).abs() < 1e-9,
+                "{h:?}"
+            );
         }
     }
 
@@ -87,7 +92,10 @@ mod tests {
             .map(|p| ((p[0] - k[0]).powi(2) + (p[1] - k[1]).powi(2)).sqrt())
             .collect();
         for h in hypotheses(&points, &radii, &[[0, 1, 2]]).unwrap() {
-            assert!((h[0] - 4.0).abs() < 1e-9 && ((h[1].abs() - 3.0).abs() < 1e-9), "{h:?}");
+            assert!(
+                (h[0] - 4.0).abs() < 1e-9 && ((h[1].abs() - 3.0).abs() < 1e-9),
+                "{h:?}"
+            );
         }
     }
 

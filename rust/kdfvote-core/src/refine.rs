@@ -25,7 +25,11 @@ fn cost(h: &Vector2<f64>, points: &[Point], radii: &[f64]) -> f64 {
 }
 
 /// Normal equations JᵀJ and Jᵀr at h.
-fn normal_equations(h: &Vector2<f64>, points: &[Point], radii: &[f64]) -> (Matrix2<f64>, Vector2<f64>) {
+fn normal_equations(
+    h: &Vector2<f64>,
+    points: &[Point],
+    radii: &[f64],
+) -> (Matrix2<f64>, Vector2<f64>) {
     let mut jtj = Matrix2::zeros();
     let mut jtr = Vector2::zeros();
     for (p, &r) in points.iter().zip(radii) {
@@ -41,7 +45,10 @@ fn normal_equations(h: &Vector2<f64>, points: &[Point], radii: &[f64]) -> (Matri
     (jtj, jtr)
 }
 
-const UNDETERMINED: [[f64; 2]; 2] = [[f64::INFINITY, f64::INFINITY], [f64::INFINITY, f64::INFINITY]];
+const UNDETERMINED: [[f64; 2]; 2] = [
+    [f64::INFINITY, f64::INFINITY],
+    [f64::INFINITY, f64::INFINITY],
+];
 
 /// Refine `start` on the inlier voters (points, radii).
 pub fn refine(start: Point, points: &[Point], radii: &[f64]) -> Refined {
@@ -144,7 +151,10 @@ mod tests {
             points.push(p);
         }
         let r = refine([k[0] + 0.8, k[1] - 0.6], &points, &radii);
-        assert!((r.point[0] - k[0]).abs() < 0.1 && (r.point[1] - k[1]).abs() < 0.1, "{r:?}");
+        assert!(
+            (r.point[0] - k[0]).abs() < 0.1 && (r.point[1] - k[1]).abs() < 0.1,
+            "{r:?}"
+        );
         assert!(r.covariance[0][0] > 0.0 && r.covariance[1][1] > 0.0);
         assert!((r.covariance[0][1] - r.covariance[1][0]).abs() < 1e-12);
     }

@@ -37,7 +37,10 @@ impl Stream {
     /// Draw number `counter` of the stream.
     #[inline]
     pub fn draw(&self, counter: u64) -> u64 {
-        mix64(self.key.wrapping_add(counter.wrapping_add(1).wrapping_mul(GAMMA)))
+        mix64(
+            self.key
+                .wrapping_add(counter.wrapping_add(1).wrapping_mul(GAMMA)),
+        )
     }
 
     /// Draw number `counter` mapped to [0, n) by a multiply-shift (Lemire); n < 2^32.

@@ -25,7 +25,13 @@ impl Voters {
     pub fn new(points: &[Point], radii: &[f64], threshold: f64) -> Self {
         let lo2 = radii
             .iter()
-            .map(|&r| if r > threshold { (r - threshold).powi(2) } else { -1.0 })
+            .map(|&r| {
+                if r > threshold {
+                    (r - threshold).powi(2)
+                } else {
+                    -1.0
+                }
+            })
             .collect();
         let hi2 = radii.iter().map(|&r| (r + threshold).powi(2)).collect();
         Voters {
@@ -238,7 +244,9 @@ mod tests {
         let radii: Vec<f64> = (0..101).map(|i| (i % 7) as f64).collect();
         let v = Voters::new(&points, &radii, 0.5);
         // 11 hypotheses: two blocks of four and a remainder of three.
-        let hyps: Vec<Point> = (0..11).map(|i| [i as f64 * 0.7, 3.0 - i as f64 * 0.3]).collect();
+        let hyps: Vec<Point> = (0..11)
+            .map(|i| [i as f64 * 0.7, 3.0 - i as f64 * 0.3])
+            .collect();
         let want: Vec<i64> = hyps.iter().map(|&h| v.count_inliers(h)).collect();
         assert_eq!(v.scores(&hyps), want);
         assert!(want.iter().any(|&c| c > 0));
@@ -247,7 +255,10 @@ mod tests {
     #[test]
     fn voter_at_the_hypothesis_with_small_radius_counts() {
         // d = 0 and D < θ: |0 − D| < θ holds, so the voter supports h.
-        assert_eq!(score(&[[1.0, 1.0]], &[[1.0, 1.0]], &[0.1], 0.4).unwrap(), vec![1]);
+        assert_eq!(
+            score(&[[1.0, 1.0]], &[[1.0, 1.0]], &[0.1], 0.4).unwrap(),
+            vec![1]
+        );
     }
 
     #[test]

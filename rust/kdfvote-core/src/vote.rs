@@ -202,7 +202,10 @@ pub fn vote_one(
         .iter()
         .map(|&i| [(i as usize % width) as f64, (i as usize / width) as f64])
         .collect();
-    let radii: Vec<f64> = candidates.iter().map(|&i| field[i as usize] as f64).collect();
+    let radii: Vec<f64> = candidates
+        .iter()
+        .map(|&i| field[i as usize] as f64)
+        .collect();
 
     let triplet_stream = Stream::new(params.seed, task, Purpose::Triplets);
     let hyps: Vec<Point> = triplets(n, params.n_triplets, &triplet_stream)
@@ -289,7 +292,13 @@ mod tests {
         let kps = [[30.25, 20.5], [-40.0, 100.0], [300.0, -250.0], [79.0, 63.0]];
         let kdf: Vec<f32> = kps.iter().flat_map(|&k| field(k, h, w)).collect();
         let mask = disc_mask(h, w, [40.0, 32.0], 20.0);
-        let res = vote(&kdf, &mask, shape(1, kps.len(), h, w), &VoteParams::default()).unwrap();
+        let res = vote(
+            &kdf,
+            &mask,
+            shape(1, kps.len(), h, w),
+            &VoteParams::default(),
+        )
+        .unwrap();
         for (r, k) in res.iter().zip(kps) {
             let err = ((r.keypoint[0] - k[0]).powi(2) + (r.keypoint[1] - k[1]).powi(2)).sqrt();
             assert!(err < 0.01, "keypoint {k:?}: got {:?}", r.keypoint);
@@ -345,17 +354,41 @@ mod tests {
             vote(&kdf, &vec![0u8; h * w], s, &p),
             Err(VoteError::EmptyMask { batch_index: 0 })
         ));
-        assert!(matches!(vote(&kdf[1..], &mask, s, &p), Err(VoteError::Shape { arg: "kdf", .. })));
-        let bad = VoteParams { n_voters: 2, ..Default::default() };
-        assert!(matches!(vote(&kdf, &mask, s, &bad), Err(VoteError::Parameter { arg: "n_voters", .. })));
-        let bad = VoteParams { n_triplets: 0, ..Default::default() };
-        assert!(matches!(vote(&kdf, &mask, s, &bad), Err(VoteError::Parameter { arg: "n_triplets", .. })));
+        assert!(matches!(
+            vote(&kdf[1..], &mask, s, &p),
+            Err(VoteError::Shape { arg: "kdf", .. })
+        ));
+        let bad = VoteParams {
+            n_voters: 2,
+            ..Default::default()
+        };
+        assert!(matches!(
+            vote(&kdf, &mask, s, &bad),
+            Err(VoteError::Parameter {
+                arg: "n_voters",
+                ..
+            })
+        ));
+        let bad = VoteParams {
+            n_triplets: 0,
+            ..Default::default()
+        };
+        assert!(matches!(
+            vote(&kdf, &mask, s, &bad),
+            Err(VoteError::Parameter {
+                arg: "n_triplets",
+                ..
+            })
+        ));
         kdf[10] = f32::NAN;
         match vote(&kdf, &mask, s, &p) {
             Err(VoteError::InvalidDistance { index, .. }) => assert_eq!(index, vec![0, 0, 1, 2]),
             other => panic!("{other:?}"),
         }
         kdf[10] = -1.0;
-        assert!(matches!(vote(&kdf, &mask, s, &p), Err(VoteError::InvalidDistance { .. })));
+        assert!(matches!(
+            vote(&kdf, &mask, s, &p),
+            Err(VoteError::InvalidDistance { .. })
+        ));
     }
 }

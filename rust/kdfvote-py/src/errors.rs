@@ -35,5 +35,6 @@ pub fn run_detached<T: Send>(
     f: impl FnOnce() -> Result<T, VoteError> + Send,
 ) -> PyResult<T> {
     let pool = kdfvote_core::parallel::pool(num_threads).map_err(CoreError)?;
-    py.detach(|| pool.install(f)).map_err(|e| CoreError(e).into())
+    py.detach(|| pool.install(f))
+        .map_err(|e| CoreError(e).into())
 }
