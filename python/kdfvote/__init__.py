@@ -26,6 +26,7 @@ _SUBMODULES = (
     "keypoints",
     "geometry",
     "metrics",
+    "report",
     "data",
     "pipeline",
     "train",

@@ -1,0 +1,683 @@
+"""Pose geometry: projection, PnP (plain, RANSAC, covariance-weighted), stereo, Procrustes.
+
+A pose is R (3, 3) and t (3,), model-to-camera (``x_cam = R @ x_model + t``), in the model's units.
+Pixels are (x, y) = (column, row) as in OpenCV. Everything here works in float64; inputs of other
+dtypes are converted once on entry. OpenCV is imported only by :func:`solve_pnp`.
+
+``solve_pnp`` starts from OpenCV's EPnP / SQPnP / AP3P / iterative solver (optionally inside
+``cv2.solvePnPRansac``), refines with ``cv2.solvePnPRefineLM`` and, given per-keypoint 2x2
+covariances (``kdfvote.vote(..., refine=True).covariance``), finishes with
+:func:`refine_pnp_weighted`: a small Levenberg-Marquardt over an axis-angle + translation update
+that minimises the Mahalanobis reprojection error sum_i r_i^T S_i^-1 r_i (PVNet's
+uncertainty-driven PnP, without its Ceres binary).
+"""
+
+from __future__ import annotations
+
+import itertools
+from typing import Any
+
+import numpy as np
+
+__all__ = [
+    "procrustes",
+    "project",
+    "refine_pnp_weighted",
+    "reprojection_errors",
+    "solve_pnp",
+    "stereo_pose",
+    "triangulate_stereo",
+]
+
+_METHODS = ("epnp", "sqpnp", "ap3p", "iterative")
+# Relative singular-value ratio under which a point set counts as collinear (or coincident).
+_DEGENERATE_RTOL = 1e-6
+# At most this many 4-point subsets seed method="ap3p" on more than 4 points.
+_AP3P_MAX_SUBSETS = 128
+
+
+# --------------------------------------------------------------------------------------------
+# validation helpers
+
+
+def _array(x: Any, name: str) -> np.ndarray:
+    try:
+        return np.asarray(x, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name} must be a numeric array, got {type(x).__name__}") from exc
+
+
+def _points(x: Any, name: str, dim: int, *, finite: bool = True) -> np.ndarray:
+    arr = _array(x, name)
+    if arr.ndim != 2 or arr.shape[1] != dim:
+        raise ValueError(f"{name} must have shape (N, {dim}), got {arr.shape}")
+    if finite and not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must be finite (no NaN or inf)")
+    return arr
+
+
+def _intrinsics(K: Any) -> np.ndarray:
+    arr = _array(K, "K")
+    if arr.shape != (3, 3):
+        raise ValueError(f"K must be a (3, 3) intrinsic matrix, got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError("K must be finite (no NaN or inf)")
+    if not (arr[0, 0] > 0 and arr[1, 1] > 0):
+        raise ValueError(f"K must have positive focal lengths, got fx={arr[0, 0]}, fy={arr[1, 1]}")
+    return arr
+
+
+def _rank_ok(pts: np.ndarray, rank: int) -> bool:
+    """True when the centred points span at least ``rank`` dimensions (relative tolerance)."""
+    centred = pts - pts.mean(axis=0)
+    s = np.linalg.svd(centred, compute_uv=False)
+    if s.size == 0 or s[0] <= 0:
+        return False
+    return bool(s[rank - 1] > _DEGENERATE_RTOL * s[0])
+
+
+def _n_distinct(pts: np.ndarray) -> int:
+    centred = pts - pts.mean(axis=0)
+    scale = float(np.abs(centred).max())
+    if scale == 0:
+        return 1
+    keys = np.round(centred / (scale * 1e-9))
+    return int(np.unique(keys, axis=0).shape[0])
+
+
+def _check_correspondences(obj: np.ndarray, img: np.ndarray, what: str = "") -> None:
+    n = obj.shape[0]
+    if n < 4:
+        raise ValueError(f"object_points must hold at least 4 points{what}, got {n}")
+    if _n_distinct(obj) < 4:
+        raise ValueError(f"object_points must hold at least 4 distinct points{what}")
+    if not _rank_ok(obj, 2):
+        raise ValueError(f"object_points are collinear{what}: PnP needs points spanning a plane")
+    if not _rank_ok(img, 2):
+        raise ValueError(f"image_points are collinear or coincident{what}")
+
+
+def _rodrigues(rvec: np.ndarray) -> np.ndarray:
+    """(3,) axis-angle -> (3, 3) rotation (NumPy; exact for small angles)."""
+    theta = float(np.linalg.norm(rvec))
+    k = _skew(rvec)
+    if theta < 1e-12:
+        return np.eye(3) + k
+    a = np.sin(theta) / theta
+    b = (1.0 - np.cos(theta)) / theta**2
+    return np.eye(3) + a * k + b * (k @ k)
+
+
+def _skew(v: np.ndarray) -> np.ndarray:
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
+# --------------------------------------------------------------------------------------------
+# projection
+
+
+def project(K, R, t, points) -> np.ndarray:
+    """Project model points into the image: ``pi(K (R x + t))``.
+
+    Args:
+        K: (3, 3) intrinsic matrix.
+        R: (3, 3) rotation, or a stack (B, 3, 3).
+        t: (3,) or (3, 1) translation, or a stack (B, 3).
+        points: (N, 3) model points.
+
+    Returns:
+        (N, 2) float64 pixel coordinates (x, y), or (B, N, 2) for stacked poses. Points with zero
+        depth give inf/NaN (as in bop_toolkit's ``project_pts``, no clipping).
+
+    Raises:
+        ValueError: a shape is wrong or ``K`` is not a finite intrinsic matrix.
+    """
+    Kf = _intrinsics(K)
+    Rs, ts, single = _pose_stack(R, t)
+    pts = _points(points, "points", 3, finite=False)
+    cam = np.einsum("bij,nj->bni", Rs, pts) + ts[:, None, :]
+    h = cam @ Kf.T
+    with np.errstate(divide="ignore", invalid="ignore"):
+        uv = h[..., :2] / h[..., 2:3]
+    return uv[0] if single else uv
+
+
+def _pose_stack(R: Any, t: Any, name_r: str = "R", name_t: str = "t"):
+    """(3,3)/(B,3,3) and (3,)/(3,1)/(B,3) -> (B,3,3), (B,3), single flag."""
+    Ra = _array(R, name_r)
+    ta = _array(t, name_t)
+    if Ra.shape == (3, 3):
+        single = True
+        Ra = Ra[None]
+    elif Ra.ndim == 3 and Ra.shape[1:] == (3, 3):
+        single = False
+    else:
+        raise ValueError(f"{name_r} must have shape (3, 3) or (B, 3, 3), got {Ra.shape}")
+    if ta.shape in ((3,), (3, 1)):
+        ta = ta.reshape(1, 3)
+    elif not (ta.ndim == 2 and ta.shape[1] == 3) and not (ta.ndim == 3 and ta.shape[1:] == (3, 1)):
+        raise ValueError(f"{name_t} must have shape (3,), (3, 1) or (B, 3), got {ta.shape}")
+    ta = ta.reshape(-1, 3)
+    if single and ta.shape[0] != 1:
+        single = False
+    if Ra.shape[0] != ta.shape[0]:
+        if Ra.shape[0] == 1:
+            Ra = np.broadcast_to(Ra, (ta.shape[0], 3, 3))
+        elif ta.shape[0] == 1:
+            ta = np.broadcast_to(ta, (Ra.shape[0], 3))
+        else:
+            raise ValueError(
+                f"{name_r} and {name_t} hold different numbers of poses: "
+                f"{Ra.shape[0]} and {ta.shape[0]}"
+            )
+    return Ra, ta, single
+
+
+def reprojection_errors(K, R, t, object_points, image_points) -> np.ndarray:
+    """Per-point reprojection error ``|project(K, R, t, X_i) - x_i|`` in pixels.
+
+    Args:
+        K: (3, 3) intrinsic matrix.
+        R: (3, 3) rotation.
+        t: (3,) translation.
+        object_points: (N, 3) model points.
+        image_points: (N, 2) observed pixels.
+
+    Returns:
+        (N,) float64.
+    """
+    obj = _points(object_points, "object_points", 3, finite=False)
+    img = _points(image_points, "image_points", 2, finite=False)
+    if obj.shape[0] != img.shape[0]:
+        raise ValueError(
+            f"object_points and image_points must hold the same number of points, "
+            f"got {obj.shape[0]} and {img.shape[0]}"
+        )
+    return np.linalg.norm(project(K, R, t, obj) - img, axis=1)
+
+
+# --------------------------------------------------------------------------------------------
+# PnP
+
+
+def _cv2():
+    try:
+        import cv2
+    except ImportError as exc:  # pragma: no cover - depends on the environment
+        raise ImportError(
+            "kdfvote.geometry.solve_pnp needs OpenCV: pip install 'kdfvote[geometry]'"
+        ) from exc
+    return cv2
+
+
+def _cv_flag(cv2, method: str) -> int:
+    return {
+        "epnp": cv2.SOLVEPNP_EPNP,
+        "sqpnp": cv2.SOLVEPNP_SQPNP,
+        "ap3p": cv2.SOLVEPNP_AP3P,
+        "iterative": cv2.SOLVEPNP_ITERATIVE,
+    }[method]
+
+
+def _initial_pose(cv2, obj: np.ndarray, img: np.ndarray, K: np.ndarray, method: str):
+    """(rvec (3,1), tvec (3,1)) from the chosen OpenCV solver on all the points."""
+    n = obj.shape[0]
+    if method == "ap3p":
+        # OpenCV's AP3P takes exactly 4 points (3 + 1 to disambiguate). With more, try 4-point
+        # subsets (all of them, or a seeded sample) and keep the pose that reprojects all points
+        # best.
+        if n == 4:
+            subsets = [np.arange(4)]
+        else:
+            combos = itertools.combinations(range(n), 4)
+            subsets = [np.array(c) for c in itertools.islice(combos, _AP3P_MAX_SUBSETS + 1)]
+            if len(subsets) > _AP3P_MAX_SUBSETS:
+                rng = np.random.default_rng(0)
+                subsets = [
+                    np.sort(rng.choice(n, 4, replace=False)) for _ in range(_AP3P_MAX_SUBSETS)
+                ]
+        best, best_cost = None, np.inf
+        for sub in subsets:
+            try:
+                count, rvecs, tvecs, _ = cv2.solvePnPGeneric(
+                    obj[sub], img[sub], K, None, flags=cv2.SOLVEPNP_AP3P
+                )
+            except cv2.error:
+                continue
+            for rv, tv in zip(rvecs[:count], tvecs[:count], strict=True):
+                res = _residuals(obj, img, K, _rodrigues(rv.ravel()), tv.ravel())
+                cost = float(np.sum(res**2))
+                if np.isfinite(cost) and cost < best_cost:
+                    best, best_cost = (rv.reshape(3, 1), tv.reshape(3, 1)), cost
+        if best is None:
+            raise RuntimeError("solve_pnp: AP3P found no pose for any 4-point subset")
+        return best
+    if method == "iterative":
+        try:
+            ok, rvec, tvec = cv2.solvePnP(obj, img, K, None, flags=cv2.SOLVEPNP_ITERATIVE)
+        except cv2.error:
+            # OpenCV's DLT start needs >= 6 non-planar points; start from EPnP instead.
+            ok, rvec, tvec = cv2.solvePnP(obj, img, K, None, flags=cv2.SOLVEPNP_EPNP)
+            if ok:
+                ok, rvec, tvec = cv2.solvePnP(
+                    obj,
+                    img,
+                    K,
+                    None,
+                    rvec=rvec,
+                    tvec=tvec,
+                    useExtrinsicGuess=True,
+                    flags=cv2.SOLVEPNP_ITERATIVE,
+                )
+    else:
+        ok, rvec, tvec = cv2.solvePnP(obj, img, K, None, flags=_cv_flag(cv2, method))
+    if not ok:
+        raise RuntimeError(f"solve_pnp: OpenCV's {method} solver found no pose")
+    return rvec.reshape(3, 1), tvec.reshape(3, 1)
+
+
+def _residuals(obj, img, K, R, t) -> np.ndarray:
+    """(N, 2) projected minus observed."""
+    h = (obj @ R.T + t) @ K.T
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return h[:, :2] / h[:, 2:3] - img
+
+
+def _whitening(cov: np.ndarray) -> np.ndarray:
+    """(M, 2, 2) SPD covariances S -> (M, 2, 2) L^T where S^-1 = L L^T (L lower Cholesky)."""
+    a, d = cov[:, 0, 0], cov[:, 1, 1]
+    b = 0.5 * (cov[:, 0, 1] + cov[:, 1, 0])
+    det = a * d - b * b
+    bad = ~((a > 0) & (d > 0) & (det > 0))
+    if np.any(bad):
+        i = int(np.flatnonzero(bad)[0])
+        raise ValueError(
+            f"weights[{i}] must be a symmetric positive-definite 2x2 covariance, got "
+            f"{cov[i].tolist()}"
+        )
+    # S^-1 = [[d, -b], [-b, a]] / det
+    w11, w21, w22 = d / det, -b / det, a / det
+    l11 = np.sqrt(w11)
+    l21 = w21 / l11
+    l22 = np.sqrt(np.maximum(w22 - l21 * l21, 0.0))
+    lt = np.zeros_like(cov)
+    lt[:, 0, 0] = l11
+    lt[:, 0, 1] = l21
+    lt[:, 1, 1] = l22
+    return lt
+
+
+def refine_pnp_weighted(
+    object_points,
+    image_points,
+    K,
+    R,
+    t,
+    covariances,
+    *,
+    max_iter: int = 100,
+    tol: float = 1e-12,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Minimise the Mahalanobis reprojection error from a starting pose (Levenberg-Marquardt).
+
+    Minimises ``sum_i r_i^T S_i^-1 r_i`` with ``r_i = project(X_i) - x_i``: the residuals are
+    whitened by the Cholesky factor of ``S_i^-1`` and the pose is updated as
+    ``R <- exp([w]_x) R, t <- t + dt`` with the analytic Jacobian of the pinhole projection.
+    Steps that raise the cost or put a point behind the camera are rejected (the damping grows).
+
+    Args:
+        object_points: (N, 3) model points.
+        image_points: (N, 2) observed pixels.
+        K: (3, 3) intrinsic matrix.
+        R: (3, 3) starting rotation.
+        t: (3,) starting translation.
+        covariances: (N, 2, 2) symmetric positive-definite pixel covariances (all finite here;
+            :func:`solve_pnp` drops the non-finite ones before calling this).
+        max_iter: most LM iterations.
+        tol: stop when the relative cost decrease or the step norm falls below this.
+
+    Returns:
+        (R (3, 3), t (3,)) float64.
+
+    Raises:
+        ValueError: bad shapes, non-finite values, a covariance that is not positive definite.
+    """
+    obj = _points(object_points, "object_points", 3)
+    img = _points(image_points, "image_points", 2)
+    Kf = _intrinsics(K)
+    cov = _array(covariances, "covariances")
+    n = obj.shape[0]
+    if img.shape[0] != n or cov.shape != (n, 2, 2):
+        raise ValueError(
+            f"object_points (N, 3), image_points (N, 2) and covariances (N, 2, 2) must agree, got "
+            f"{obj.shape}, {img.shape}, {cov.shape}"
+        )
+    if not np.all(np.isfinite(cov)):
+        raise ValueError("covariances must be finite")
+    Rc = _array(R, "R").reshape(3, 3).copy()
+    tc = _array(t, "t").reshape(3).copy()
+    lt = _whitening(cov)
+
+    def cost_of(Rm, tv):
+        cam = obj @ Rm.T + tv
+        if np.any(cam[:, 2] <= 0):
+            return np.inf, None, cam
+        r = _residuals(obj, img, Kf, Rm, tv)
+        e = np.einsum("nij,nj->ni", lt, r)
+        return float(np.sum(e * e)), e, cam
+
+    cost, e, cam = cost_of(Rc, tc)
+    if not np.isfinite(cost):
+        raise ValueError("R, t: the starting pose puts object points behind the camera")
+    lam = 1e-3
+    for _ in range(max_iter):
+        # Jacobian of the whitened residual w.r.t. (w, dt): (N, 2, 6)
+        h = cam @ Kf.T
+        z = h[:, 2]
+        dpi_dh = np.zeros((n, 2, 3))
+        dpi_dh[:, 0, 0] = 1.0 / z
+        dpi_dh[:, 1, 1] = 1.0 / z
+        dpi_dh[:, 0, 2] = -h[:, 0] / z**2
+        dpi_dh[:, 1, 2] = -h[:, 1] / z**2
+        dpi_dp = dpi_dh @ Kf  # (N, 2, 3)
+        rx = cam - tc  # R X
+        dp = np.zeros((n, 3, 6))
+        # d(exp([w]) R X)/dw at w = 0 is -[R X]_x
+        dp[:, 0, 1], dp[:, 0, 2] = rx[:, 2], -rx[:, 1]
+        dp[:, 1, 0], dp[:, 1, 2] = -rx[:, 2], rx[:, 0]
+        dp[:, 2, 0], dp[:, 2, 1] = rx[:, 1], -rx[:, 0]
+        dp[:, :, 3:] = np.eye(3)
+        J = np.einsum("nij,njk,nkl->nil", lt, dpi_dp, dp).reshape(2 * n, 6)
+        ev = e.reshape(2 * n)
+        A = J.T @ J
+        g = J.T @ ev
+        improved = False
+        while lam < 1e12:
+            H = A + lam * np.diag(np.maximum(np.diag(A), 1e-12))
+            try:
+                step = -np.linalg.solve(H, g)
+            except np.linalg.LinAlgError:
+                lam *= 10.0
+                continue
+            Rn = _rodrigues(step[:3]) @ Rc
+            tn = tc + step[3:]
+            cn, en, camn = cost_of(Rn, tn)
+            if cn < cost:
+                rel = (cost - cn) / max(cost, 1e-300)
+                Rc, tc, cost, e, cam = Rn, tn, cn, en, camn
+                lam = max(lam / 10.0, 1e-12)
+                improved = True
+                break
+            lam *= 10.0
+        if not improved or rel < tol or np.linalg.norm(step) < tol:
+            break
+    # re-orthonormalise (the updates are exact rotations, this only removes rounding drift)
+    u, _, vt = np.linalg.svd(Rc)
+    Rc = u @ vt
+    return Rc, tc
+
+
+def solve_pnp(
+    object_points,
+    image_points,
+    K,
+    *,
+    method: str = "epnp",
+    ransac: bool = False,
+    weights=None,
+    refine: bool = True,
+    ransac_threshold: float = 8.0,
+    ransac_iterations: int = 100,
+    ransac_confidence: float = 0.99,
+    return_inliers: bool = False,
+):
+    """Pose from 2D-3D correspondences: OpenCV start, LM refinement, optional weighted refinement.
+
+    Steps: (1) a start from ``method`` on all points (or ``cv2.solvePnPRansac`` with that method
+    when ``ransac=True``); (2) ``cv2.solvePnPRefineLM`` on the points (RANSAC inliers) when
+    ``refine``; (3) with ``weights``, :func:`refine_pnp_weighted` minimising
+    ``sum_i r_i^T S_i^-1 r_i``. Keypoints whose covariance is not finite (``vote`` marks an
+    unconstrained or missing keypoint so) are left out, and then their image points may be NaN.
+
+    ``method="ap3p"`` is a minimal solver (OpenCV's takes exactly 4 points): with more points it
+    runs on 4-point subsets and keeps the start that reprojects all points best. OpenCV's
+    ``"iterative"`` needs 6 non-planar points for its DLT start; with fewer it starts from EPnP.
+
+    Args:
+        object_points: (N, 3) model points (model units), N >= 4.
+        image_points: (N, 2) pixels (x, y).
+        K: (3, 3) intrinsic matrix (no distortion).
+        method: ``"epnp"``, ``"sqpnp"``, ``"ap3p"`` or ``"iterative"``.
+        ransac: run the start inside ``cv2.solvePnPRansac``.
+        weights: optional (N, 2, 2) pixel covariances per keypoint, e.g.
+            ``kdfvote.vote(kdf, mask, refine=True).covariance``.
+        refine: run ``cv2.solvePnPRefineLM`` after the start.
+        ransac_threshold: RANSAC inlier threshold in pixels.
+        ransac_iterations: RANSAC iterations.
+        ransac_confidence: RANSAC confidence.
+        return_inliers: also return the (N,) bool mask of the points used in the final fit.
+
+    Returns:
+        ``(R, t)``: R (3, 3) and t (3,) float64, model-to-camera; ``(R, t, inliers)`` with
+        ``return_inliers=True``.
+
+    Raises:
+        ValueError: wrong shapes; fewer than 4 (usable) points; NaN/inf in the points or ``K``;
+            collinear or coincident points; an unknown ``method``; a covariance that is not
+            positive definite.
+        RuntimeError: OpenCV found no pose (RANSAC with too few inliers, say).
+    """
+    if method not in _METHODS:
+        raise ValueError(f"method must be one of {_METHODS}, got {method!r}")
+    obj = _points(object_points, "object_points", 3)
+    img = _points(image_points, "image_points", 2, finite=False)
+    Kf = _intrinsics(K)
+    n = obj.shape[0]
+    if img.shape[0] != n:
+        raise ValueError(
+            f"object_points and image_points must hold the same number of points, "
+            f"got {n} and {img.shape[0]}"
+        )
+    use = np.ones(n, dtype=bool)
+    cov = None
+    if weights is not None:
+        cov = _array(weights, "weights")
+        if cov.shape != (n, 2, 2):
+            raise ValueError(f"weights must have shape (N, 2, 2) = ({n}, 2, 2), got {cov.shape}")
+        use = np.all(np.isfinite(cov), axis=(1, 2))
+    bad_img = use & ~np.all(np.isfinite(img), axis=1)
+    if np.any(bad_img):
+        raise ValueError(
+            f"image_points must be finite (no NaN or inf) where used; point "
+            f"{int(np.flatnonzero(bad_img)[0])} is not"
+        )
+    what = " with finite weights" if weights is not None else ""
+    if int(use.sum()) < 4:
+        raise ValueError(f"object_points must hold at least 4 points{what}, got {int(use.sum())}")
+    obj_u = np.ascontiguousarray(obj[use])
+    img_u = np.ascontiguousarray(img[use])
+    _check_correspondences(obj_u, img_u, what)
+
+    cv2 = _cv2()
+    inl_u = np.ones(obj_u.shape[0], dtype=bool)
+    if ransac:
+        ok, rvec, tvec, inliers = cv2.solvePnPRansac(
+            obj_u,
+            img_u,
+            Kf,
+            None,
+            iterationsCount=int(ransac_iterations),
+            reprojectionError=float(ransac_threshold),
+            confidence=float(ransac_confidence),
+            flags=_cv_flag(cv2, method),
+        )
+        if not ok or inliers is None or len(inliers) < 4:
+            found = 0 if inliers is None else len(inliers)
+            raise RuntimeError(f"solve_pnp: RANSAC found {found} inliers, needs at least 4")
+        inl_u = np.zeros(obj_u.shape[0], dtype=bool)
+        inl_u[np.asarray(inliers).ravel()] = True
+        rvec, tvec = rvec.reshape(3, 1), tvec.reshape(3, 1)
+    else:
+        rvec, tvec = _initial_pose(cv2, obj_u, img_u, Kf, method)
+    obj_f = np.ascontiguousarray(obj_u[inl_u])
+    img_f = np.ascontiguousarray(img_u[inl_u])
+    if refine:
+        criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 100, 1e-12)
+        rvec, tvec = cv2.solvePnPRefineLM(obj_f, img_f, Kf, None, rvec, tvec, criteria=criteria)
+    R = _rodrigues(np.asarray(rvec, dtype=np.float64).ravel())
+    t = np.asarray(tvec, dtype=np.float64).reshape(3)
+    if cov is not None:
+        R, t = refine_pnp_weighted(obj_f, img_f, Kf, R, t, cov[use][inl_u])
+    if return_inliers:
+        mask = np.zeros(n, dtype=bool)
+        mask[np.flatnonzero(use)[inl_u]] = True
+        return R, t, mask
+    return R, t
+
+
+# --------------------------------------------------------------------------------------------
+# stereo and Procrustes
+
+
+def _positive(x: Any, name: str) -> float:
+    try:
+        v = float(x)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name} must be a positive number, got {x!r}") from exc
+    if not (np.isfinite(v) and v > 0):
+        raise ValueError(f"{name} must be a finite positive number, got {x!r}")
+    return v
+
+
+def triangulate_stereo(uv_left, uv_right, fx, fy, cx, cy, baseline) -> np.ndarray:
+    """3D points from a rectified stereo pair (KeyPose / TOD convention).
+
+    With disparity ``d = u_l - u_r``: ``Z = fx * baseline / d``, ``X = (u_l - cx) Z / fx``,
+    ``Y = (v_l - cy) Z / fy``, in the left camera's frame and the baseline's units. The right
+    image's v is not used (rectified: it equals the left one).
+
+    Args:
+        uv_left: (N, 2) pixels (u, v) in the left image.
+        uv_right: (N, 2) pixels in the right image (only u is used).
+        fx, fy: focal lengths in pixels (> 0).
+        cx, cy: principal point in pixels.
+        baseline: distance between the camera centres (> 0), e.g. metres for TOD.
+
+    Returns:
+        (N, 3) float64 points in the left camera frame.
+
+    Raises:
+        ValueError: shape mismatch, non-finite values, non-positive focal length or baseline,
+            or a non-positive disparity.
+    """
+    left = _points(uv_left, "uv_left", 2)
+    right = _points(uv_right, "uv_right", 2)
+    if left.shape != right.shape:
+        raise ValueError(
+            f"uv_left and uv_right must have the same shape, got {left.shape} and {right.shape}"
+        )
+    fx_, fy_, b = _positive(fx, "fx"), _positive(fy, "fy"), _positive(baseline, "baseline")
+    cx_, cy_ = float(cx), float(cy)
+    if not (np.isfinite(cx_) and np.isfinite(cy_)):
+        raise ValueError(f"cx and cy must be finite, got {cx!r}, {cy!r}")
+    d = left[:, 0] - right[:, 0]
+    if np.any(d <= 0):
+        i = int(np.flatnonzero(d <= 0)[0])
+        raise ValueError(
+            f"disparity uv_left[:, 0] - uv_right[:, 0] must be positive, got {d[i]} at point {i}"
+        )
+    z = fx_ * b / d
+    x = (left[:, 0] - cx_) * z / fx_
+    y = (left[:, 1] - cy_) * z / fy_
+    return np.stack([x, y, z], axis=1)
+
+
+def procrustes(src, dst) -> tuple[np.ndarray, np.ndarray]:
+    """Rigid fit ``dst ~ R @ src + t`` (Kabsch; no scale; never a reflection).
+
+    Minimises ``sum_i |R src_i + t - dst_i|^2`` over rotations (det R = +1): when the best
+    orthogonal fit is a reflection, the sign of the smallest singular direction is flipped.
+    Collinear points (two keypoints on a symmetry axis) fix R only up to a rotation about the
+    line; then the smallest rotation taking the source line onto the target line is returned.
+
+    Args:
+        src: (N, 3) points, N >= 2, not all coincident.
+        dst: (N, 3) corresponding points.
+
+    Returns:
+        (R (3, 3), t (3,)) float64.
+
+    Raises:
+        ValueError: shape mismatch, non-finite values, fewer than 2 points, coincident points.
+    """
+    a = _points(src, "src", 3)
+    b = _points(dst, "dst", 3)
+    if a.shape != b.shape:
+        raise ValueError(f"src and dst must have the same shape, got {a.shape} and {b.shape}")
+    if a.shape[0] < 2:
+        raise ValueError(f"src must hold at least 2 points, got {a.shape[0]}")
+    ca, cb = a.mean(axis=0), b.mean(axis=0)
+    a0, b0 = a - ca, b - cb
+    if not _rank_ok(a, 1):
+        raise ValueError("src points are all coincident: no rotation can be fitted")
+    if not _rank_ok(a, 2):
+        R = _line_rotation(a0, b0)
+    else:
+        H = a0.T @ b0
+        U, _, Vt = np.linalg.svd(H)
+        d = np.sign(np.linalg.det(Vt.T @ U.T))
+        D = np.diag([1.0, 1.0, d if d != 0 else 1.0])
+        R = Vt.T @ D @ U.T
+    t = cb - R @ ca
+    return R, t
+
+
+def _line_rotation(a0: np.ndarray, b0: np.ndarray) -> np.ndarray:
+    """Smallest rotation taking the direction of centred collinear points a0 to that of b0."""
+    u = np.linalg.svd(a0, full_matrices=False)[2][0]
+    s = a0 @ u
+    # the target direction: least squares b0 ~ s v, so v ~ b0^T s
+    v = b0.T @ s
+    nv = np.linalg.norm(v)
+    if nv == 0:
+        return np.eye(3)
+    v = v / nv
+    axis = np.cross(u, v)
+    sin, cos = np.linalg.norm(axis), float(np.dot(u, v))
+    if sin < 1e-15:
+        if cos > 0:
+            return np.eye(3)
+        # half turn about any axis perpendicular to u
+        perp = np.cross(u, np.eye(3)[int(np.argmin(np.abs(u)))])
+        perp /= np.linalg.norm(perp)
+        return 2.0 * np.outer(perp, perp) - np.eye(3)
+    return _rodrigues(axis / sin * np.arctan2(sin, cos))
+
+
+def stereo_pose(
+    uv_left, uv_right, model_keypoints, fx, fy, cx, cy, baseline
+) -> tuple[np.ndarray, np.ndarray]:
+    """KeyPose's pose from stereo keypoints: triangulate, then fit the model keypoints rigidly.
+
+    Args:
+        uv_left: (N, 2) keypoints in the left image.
+        uv_right: (N, 2) the same keypoints in the right image.
+        model_keypoints: (N, 3) the keypoints in the model frame (the baseline's units).
+        fx, fy, cx, cy: left camera intrinsics in pixels.
+        baseline: stereo baseline (> 0).
+
+    Returns:
+        (R (3, 3), t (3,)) float64, model to left camera: ``X_cam ~ R @ model_keypoints + t``.
+
+    Raises:
+        ValueError: as :func:`triangulate_stereo` and :func:`procrustes`, or when
+            ``model_keypoints`` does not hold one point per image keypoint.
+    """
+    pts = triangulate_stereo(uv_left, uv_right, fx, fy, cx, cy, baseline)
+    model = _points(model_keypoints, "model_keypoints", 3)
+    if model.shape[0] != pts.shape[0]:
+        raise ValueError(
+            f"model_keypoints must hold one point per image keypoint ({pts.shape[0]}), "
+            f"got {model.shape[0]}"
+        )
+    return procrustes(model, pts)
