@@ -41,6 +41,11 @@ def _synthetic_scene(size: int, n_keypoints: int, sigma: float, outliers: float,
 
 
 def _demo(args: argparse.Namespace) -> int:
+    if not args.fields_only:
+        from .demo import run_demo
+
+        run_demo(args.seed, args.sigma, args.outliers, args.out)
+        return 0
     import kdfvote
 
     kdf, mask, kps = _synthetic_scene(
@@ -90,12 +95,17 @@ def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="kdfvote", description="KDFNet distance voting and pose.")
     sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    demo = sub.add_parser("demo", help="vote on a synthetic noisy field and print the error")
-    demo.add_argument("--size", type=int, default=256)
-    demo.add_argument("--keypoints", type=int, default=9)
-    demo.add_argument("--sigma", type=float, default=0.5, help="field noise (px)")
-    demo.add_argument("--outliers", type=float, default=0.2, help="fraction of random pixels")
+    demo = sub.add_parser(
+        "demo", help="render a scene with a known pose, corrupt its fields, vote, solve PnP"
+    )
+    demo.add_argument("--sigma", type=float, default=1.0, help="field noise (px)")
+    demo.add_argument("--outliers", type=float, default=0.1, help="fraction of random pixels")
     demo.add_argument("--seed", type=int, default=0)
+    demo.add_argument("--out", default="kdfvote-demo.png", help="picture to write")
+    demo.add_argument("--fields-only", action="store_true",
+                      help="only vote on synthetic fields (needs nothing but NumPy)")
+    demo.add_argument("--size", type=int, default=256, help="with --fields-only")
+    demo.add_argument("--keypoints", type=int, default=9, help="with --fields-only")
     demo.set_defaults(func=_demo)
 
     bench = sub.add_parser("bench", help="quick timing of the native vote vs the NumPy reference")

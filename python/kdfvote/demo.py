@@ -1,0 +1,156 @@
+"""The end-to-end demo: a synthetic scene with a known pose goes render -> field -> vote -> PnP.
+
+No trained network is needed: the fields are the ground truth corrupted the way a network's are
+(Gaussian noise on every pixel, a fraction of wild outliers), so the demo shows what the vote and
+PnP recover from imperfect fields. ``kdfvote demo`` prints the keypoint and pose errors and writes
+a PNG; the end-to-end test runs the same scene.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+#: LM-O's camera (BOP), 640 x 480.
+LMO_K = np.array([[572.4114, 0.0, 325.2611], [0.0, 573.57043, 242.04899], [0.0, 0.0, 1.0]])
+
+
+@dataclass(frozen=True)
+class Scene:
+    """A rendered object with its pose, keypoints and (corrupted) distance fields."""
+
+    image: np.ndarray  # (H, W, 3) uint8
+    mask: np.ndarray  # (H, W) bool
+    K: np.ndarray
+    R: np.ndarray
+    t: np.ndarray
+    points: np.ndarray  # (V, 3) model points (mm)
+    keypoints_3d: np.ndarray  # (Kp, 3)
+    keypoints_2d: np.ndarray  # (Kp, 2) projected
+    distances: np.ndarray  # (Kp, H, W) float32 corrupted fields
+    diameter: float
+
+
+def demo_object():
+    """A coloured, subdivided block with a wedge on top (no symmetry), in mm."""
+    import trimesh
+
+    base = trimesh.creation.box(extents=(90.0, 60.0, 40.0))
+    wedge = trimesh.creation.box(extents=(40.0, 60.0, 30.0))
+    wedge.apply_translation((-25.0, 0.0, 35.0))
+    mesh = trimesh.util.concatenate([base, wedge])
+    for _ in range(3):
+        mesh = mesh.subdivide()
+    v = np.asarray(mesh.vertices, dtype=np.float64)
+    lo, hi = v.min(0), v.max(0)
+    colors = (0.25 + 0.7 * (v - lo) / (hi - lo)).astype(np.float32)
+    from .data.mesh import Mesh
+
+    return Mesh(v, np.asarray(mesh.faces), colors)
+
+
+def make_scene(seed: int = 0, *, sigma: float = 1.0, outliers: float = 0.1) -> Scene:
+    """Render the demo object in a random pose and corrupt its ground-truth fields."""
+    from .data.render import render
+    from .kdf import field
+    from .keypoints import pvnet_keypoints
+
+    rng = np.random.default_rng(seed)
+    mesh = demo_object()
+    q = rng.standard_normal(4)
+    q /= np.linalg.norm(q)
+    w, x, y, z = q
+    R = np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ])
+    t = np.array([rng.uniform(-40, 40), rng.uniform(-30, 30), rng.uniform(450, 650)])
+    out = render(mesh, (R, t), LMO_K, 640, 480, light=(0.3, -0.4, -1.0))
+    kps3 = pvnet_keypoints(mesh.vertices)
+    cam = kps3 @ R.T + t
+    uv = cam @ LMO_K.T
+    kps2 = uv[:, :2] / uv[:, 2:]
+    clean = np.asarray(field(kps2, 480, 640), dtype=np.float32)
+    noisy = clean + rng.normal(0, sigma, clean.shape).astype(np.float32)
+    bad = rng.random(clean.shape) < outliers
+    noisy[bad] = rng.uniform(0, clean.max(), int(bad.sum()))
+    ext = mesh.vertices.max(0) - mesh.vertices.min(0)
+    return Scene(out.rgb, out.mask(0), LMO_K, R, t, mesh.vertices, kps3, kps2,
+                 np.abs(noisy).astype(np.float32), float(np.linalg.norm(ext)))
+
+
+def run_demo(seed: int = 0, sigma: float = 1.0, outliers: float = 0.1,
+             out: str | Path | None = "kdfvote-demo.png") -> dict:
+    """Run the demo, print a report, write the picture; returns the numbers."""
+    from . import metrics, viz
+    from .pipeline import pose_from_fields
+
+    s = make_scene(seed, sigma=sigma, outliers=outliers)
+    print(f"scene: 640x480 render of a {s.diameter:.0f} mm object at {s.t[2]:.0f} mm, "
+          f"{int(s.mask.sum())} object pixels; {len(s.keypoints_3d)} keypoints (8 FPS + centre); "
+          f"fields with {sigma} px noise and {outliers:.0%} outliers")
+    t0 = time.perf_counter()
+    pose = pose_from_fields(s.distances, s.mask, s.K, s.keypoints_3d, weighted=True, seed=seed)
+    dt = time.perf_counter() - t0
+    err = np.linalg.norm(pose.keypoints_2d - s.keypoints_2d, axis=1)
+    print(f"{'k':>3} {'true x':>8} {'true y':>8} {'voted x':>8} {'voted y':>8} {'err px':>7} "
+          f"{'support':>8}")
+    for k in range(len(err)):
+        tx, ty = s.keypoints_2d[k]
+        vx, vy = pose.keypoints_2d[k]
+        print(f"{k:>3} {tx:8.2f} {ty:8.2f} {vx:8.2f} {vy:8.2f} {err[k]:7.3f} "
+              f"{pose.inlier_ratio[k]:8.1%}")
+    res = {
+        "keypoint_error_median_px": float(np.median(err)),
+        "add_mm": float(metrics.add(pose.R, pose.t, s.R, s.t, s.points)),
+        "proj_px": float(metrics.proj(pose.R, pose.t, s.R, s.t, s.K, s.points)),
+        "re_deg": float(metrics.re(pose.R, s.R)),
+        "te_mm": float(metrics.te(pose.t, s.t)),
+        "diameter_mm": s.diameter,
+        "seconds": dt,
+    }
+    ok = res["add_mm"] < 0.1 * s.diameter
+    print(f"pose: ADD {res['add_mm']:.2f} mm ({res['add_mm'] / s.diameter:.1%} of the diameter: "
+          f"{'correct' if ok else 'wrong'} at 10 %), 2D projection {res['proj_px']:.2f} px, "
+          f"rotation {res['re_deg']:.2f} deg, translation {res['te_mm']:.2f} mm")
+    print(f"vote + PnP took {1e3 * dt:.0f} ms")
+    if out is not None:
+        path = viz.save_png(out, _picture(s, pose))
+        print(f"wrote {path} (left: true box white, estimate green, keypoints voted vs true; "
+              f"right: keypoint 0's field with its iso-distance rings)")
+    return res
+
+
+def _picture(s: Scene, pose, size: int = 360) -> np.ndarray:
+    """Two panels zoomed on the object: the render with the true (white) and estimated (green)
+    boxes and keypoints (dots voted, rings true); keypoint 0's field with its rings."""
+    import cv2
+
+    from . import viz
+
+    ys, xs = np.nonzero(s.mask)
+    half = 0.7 * max(xs.max() - xs.min(), ys.max() - ys.min()) + 20
+    x0, y0 = (xs.min() + xs.max()) / 2 - half, (ys.min() + ys.max()) / 2 - half
+    scale = size / (2 * half)
+    A = np.array([[scale, 0.0, -scale * x0], [0.0, scale, -scale * y0]])
+    K = np.vstack([A, [0, 0, 1]]) @ s.K
+
+    def zoom(img, interp=cv2.INTER_LINEAR):
+        return cv2.warpAffine(img, A, (size, size), flags=interp)
+
+    def pts(p):
+        return p * scale - scale * np.array([x0, y0])
+
+    pic = viz.overlay_mask(zoom(s.image), zoom(s.mask.astype(np.uint8), cv2.INTER_NEAREST) > 0,
+                           alpha=0.2)
+    corners = viz.box_corners(s.points)
+    pic = viz.draw_box(pic, K, s.R, s.t, corners, rgb=(255, 255, 255), thickness=1)
+    pic = viz.draw_box(pic, K, pose.R, pose.t, corners, rgb=(0, 255, 0))
+    pic = viz.draw_keypoints(pic, pts(pose.keypoints_2d), truth=pts(s.keypoints_2d))
+    heat = zoom(viz.field_heatmap(s.distances[0], s.mask), cv2.INTER_NEAREST)
+    heat = viz.draw_keypoints(heat, pts(pose.keypoints_2d[:1]), truth=pts(s.keypoints_2d[:1]))
+    return viz.grid([pic, heat], cols=2)
