@@ -20,6 +20,7 @@ __version__: str = _core.__version__
 _SUBMODULES = (
     "reference",
     "sampling",
+    "direction",
     "kdf",
     "losses",
     "model",

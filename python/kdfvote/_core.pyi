@@ -35,5 +35,16 @@ def vote(
     npt.NDArray[np.int64],
     npt.NDArray[np.float64] | None,
 ]: ...
+def direction_vote(
+    directions: npt.NDArray[np.float32],
+    mask: npt.NDArray[np.uint8],
+    *,
+    n_voters: int,
+    n_hypotheses: int,
+    cos_threshold: float,
+    seed: int,
+    num_threads: int | None,
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.int64], npt.NDArray[np.int64]]: ...
 def default_threads() -> int: ...
 def _after_fork_in_child() -> None: ...
+

@@ -9,6 +9,7 @@
 //! This crate has no Python dependency; `kdfvote-py` wraps it.
 
 pub mod circle;
+pub mod direction;
 pub mod error;
 pub mod hypotheses;
 pub mod parallel;

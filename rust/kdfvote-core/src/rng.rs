@@ -18,6 +18,8 @@ pub fn mix64(mut z: u64) -> u64 {
 pub enum Purpose {
     Voters = 0,
     Triplets = 1,
+    /// Pairs of voters of the direction vote.
+    Pairs = 2,
 }
 
 /// An independent stream of uniform 64-bit draws.

@@ -1,6 +1,7 @@
 //! `kdfvote._core`: thin PyO3 wrappers over `kdfvote-core`. They only convert arrays, release the
 //! GIL and map errors; validation and the algorithm live in the core crate and `kdfvote.voting`.
 
+mod direction;
 mod errors;
 
 use errors::{run_detached, CoreError};
@@ -51,7 +52,7 @@ fn hypotheses<'py>(
         .map_err(CoreError)?;
     let n = hyps.len();
     let flat: Vec<f64> = hyps.into_iter().flatten().collect();
-    Ok(flat.into_pyarray(py).reshape([n, 2])?)
+    flat.into_pyarray(py).reshape([n, 2])
 }
 
 /// Inlier counts: (M, 2) hypotheses, (P, 2) points, (P,) radii -> (M,) int64.
@@ -167,5 +168,6 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(vote, m)?)?;
     m.add_function(wrap_pyfunction!(default_threads, m)?)?;
     m.add_function(wrap_pyfunction!(_after_fork_in_child, m)?)?;
+    m.add_function(wrap_pyfunction!(direction::direction_vote, m)?)?;
     Ok(())
 }

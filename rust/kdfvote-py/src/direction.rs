@@ -1,0 +1,71 @@
+//! Binding of the PVNet-style direction vote (the baseline of the toy experiment).
+
+use crate::errors::run_detached;
+use kdfvote_core::direction::{direction_vote as vote_directions, DirectionParams};
+use kdfvote_core::FieldShape;
+use numpy::{
+    IntoPyArray, PyArray2, PyArray3, PyArrayMethods, PyReadonlyArray3, PyReadonlyArray5,
+    PyUntypedArrayMethods,
+};
+use pyo3::exceptions::PyValueError;
+use pyo3::prelude::*;
+
+/// Direction vote on (B, K, 2, H, W) float32 unit-vector fields and a (B, H, W) uint8 mask.
+/// Returns keypoints (B, K, 2), scores (B, K), n_voters (B, K).
+#[pyfunction]
+#[pyo3(signature = (directions, mask, *, n_voters, n_hypotheses, cos_threshold, seed, num_threads))]
+#[allow(clippy::too_many_arguments)]
+#[allow(clippy::type_complexity)]
+pub fn direction_vote<'py>(
+    py: Python<'py>,
+    directions: PyReadonlyArray5<'py, f32>,
+    mask: PyReadonlyArray3<'py, u8>,
+    n_voters: usize,
+    n_hypotheses: usize,
+    cos_threshold: f64,
+    seed: u64,
+    num_threads: Option<usize>,
+) -> PyResult<(
+    Bound<'py, PyArray3<f64>>,
+    Bound<'py, PyArray2<i64>>,
+    Bound<'py, PyArray2<i64>>,
+)> {
+    let s = directions.shape();
+    if s[2] != 2 {
+        return Err(PyValueError::new_err(format!(
+            "directions: expected shape (B, K, 2, H, W), got {s:?}"
+        )));
+    }
+    let shape = FieldShape {
+        batch: s[0],
+        keypoints: s[1],
+        height: s[3],
+        width: s[4],
+    };
+    if mask.shape() != [s[0], s[3], s[4]] {
+        return Err(PyValueError::new_err(format!(
+            "mask: expected shape ({}, {}, {}) to match directions, got {:?}",
+            s[0],
+            s[3],
+            s[4],
+            mask.shape()
+        )));
+    }
+    let params = DirectionParams {
+        n_voters,
+        n_hypotheses,
+        cos_threshold,
+        seed,
+    };
+    let (d, m) = (directions.as_slice()?, mask.as_slice()?);
+    let res = run_detached(py, num_threads, || vote_directions(d, m, shape, &params))?;
+    let (b, k) = (shape.batch, shape.keypoints);
+    let kps: Vec<f64> = res.iter().flat_map(|r| r.keypoint).collect();
+    let scores: Vec<i64> = res.iter().map(|r| r.score).collect();
+    let counts: Vec<i64> = res.iter().map(|r| r.n_voters).collect();
+    Ok((
+        kps.into_pyarray(py).reshape([b, k, 2])?,
+        scores.into_pyarray(py).reshape([b, k])?,
+        counts.into_pyarray(py).reshape([b, k])?,
+    ))
+}
