@@ -48,3 +48,24 @@ def direction_vote(
 def default_threads() -> int: ...
 def _after_fork_in_child() -> None: ...
 
+# --- renderer ---
+# kdfvote.data.render wraps this; see kdfvote_core::raster for the conventions.
+def rasterize(
+    vertices: list[npt.NDArray[np.float64]],
+    faces: list[npt.NDArray[np.int64]],
+    colors: list[npt.NDArray[np.float32] | None],
+    mesh_ids: npt.NDArray[np.int64],
+    poses: npt.NDArray[np.float64],
+    instance_colors: npt.NDArray[np.float32],
+    counts: npt.NDArray[np.int64],
+    intrinsics: npt.NDArray[np.float64],
+    width: int,
+    height: int,
+    *,
+    light: tuple[float, float, float] | list[float],
+    ambient: float,
+    near: float,
+    cull_backfaces: bool,
+    default_color: tuple[float, float, float] | list[float],
+    num_threads: int | None = None,
+) -> tuple[npt.NDArray[np.uint8], npt.NDArray[np.float32], npt.NDArray[np.int32]]: ...

@@ -13,6 +13,7 @@ pub mod direction;
 pub mod error;
 pub mod hypotheses;
 pub mod parallel;
+pub mod raster;
 pub mod refine;
 pub mod rng;
 pub mod score;

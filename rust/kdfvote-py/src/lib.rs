@@ -3,6 +3,7 @@
 
 mod direction;
 mod errors;
+mod render;
 
 use errors::{run_detached, CoreError};
 use kdfvote_core::{FieldShape, Point, VoteParams};
@@ -169,5 +170,6 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(default_threads, m)?)?;
     m.add_function(wrap_pyfunction!(_after_fork_in_child, m)?)?;
     m.add_function(wrap_pyfunction!(direction::direction_vote, m)?)?;
+    m.add_function(wrap_pyfunction!(render::rasterize, m)?)?;
     Ok(())
 }

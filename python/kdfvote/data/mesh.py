@@ -1,0 +1,135 @@
+"""Triangle meshes: a small container and a loader (PLY ASCII/binary with colours, OBJ, ...)."""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from functools import cached_property
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["Mesh", "as_mesh", "load_mesh"]
+
+
+@dataclass(frozen=True, eq=False)
+class Mesh:
+    """A triangle mesh in model units (BOP: millimetres).
+
+    Attributes:
+        vertices: (V, 3) float64.
+        faces: (F, 3) int64 vertex indices.
+        colors: (V, 3) float32 RGB in [0, 1], or None.
+    """
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    colors: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        v = np.ascontiguousarray(self.vertices, dtype=np.float64)
+        f = np.ascontiguousarray(self.faces, dtype=np.int64)
+        if v.ndim != 2 or v.shape[1] != 3:
+            raise ValueError(f"vertices: expected shape (V, 3), got {v.shape}")
+        if f.ndim != 2 or f.shape[1] != 3:
+            raise ValueError(f"faces: expected shape (F, 3), got {f.shape}")
+        if f.size and (f.min() < 0 or f.max() >= len(v)):
+            raise ValueError(
+                f"faces: expected indices in [0, {len(v)}), got [{f.min()}, {f.max()}]"
+            )
+        c = self.colors
+        if c is not None:
+            c = np.ascontiguousarray(c, dtype=np.float32)
+            if c.shape != v.shape:
+                raise ValueError(f"colors: expected shape {v.shape}, got {c.shape}")
+        for a in (v, f, c):
+            if a is not None:
+                a.setflags(write=False)
+        object.__setattr__(self, "vertices", v)
+        object.__setattr__(self, "faces", f)
+        object.__setattr__(self, "colors", c)
+
+    @cached_property
+    def diameter(self) -> float:
+        """Largest distance between two vertices (on the convex hull when SciPy is present)."""
+        v = self.vertices
+        try:
+            from scipy.spatial import ConvexHull
+
+            v = v[ConvexHull(v).vertices]
+        except Exception:  # noqa: BLE001 - degenerate hull or no SciPy: use all vertices
+            if len(v) > 4000:
+                v = v[np.random.default_rng(0).choice(len(v), 4000, replace=False)]
+        d = 0.0
+        for i in range(0, len(v), 512):
+            diff = v[i : i + 512, None, :] - v[None, :, :]
+            d = max(d, float(np.sqrt((diff**2).sum(-1)).max()))
+        return d
+
+    def __repr__(self) -> str:
+        col = "colors" if self.colors is not None else "no colors"
+        return f"Mesh({len(self.vertices)} vertices, {len(self.faces)} faces, {col})"
+
+
+def as_mesh(obj) -> Mesh:
+    """A :class:`Mesh` from a Mesh, a ``(vertices, faces[, colors])`` tuple or a trimesh."""
+    if isinstance(obj, Mesh):
+        return obj
+    if isinstance(obj, (tuple, list)) and len(obj) in (2, 3):
+        return Mesh(*obj)
+    if hasattr(obj, "vertices") and hasattr(obj, "faces"):
+        return _from_trimesh(obj)
+    raise TypeError(
+        f"meshes: expected Mesh, (vertices, faces[, colors]) or a trimesh, got {type(obj)}"
+    )
+
+
+def _from_trimesh(tm) -> Mesh:
+    colors = None
+    visual = getattr(tm, "visual", None)
+    if visual is not None:
+        kind = getattr(visual, "kind", None)
+        if kind == "texture":
+            try:
+                visual = visual.to_color()
+                kind = visual.kind
+            except Exception:  # noqa: BLE001 - no usable texture: no colours
+                kind = None
+        if kind == "vertex":
+            vc = np.asarray(visual.vertex_colors)
+            if vc.shape[0] == len(tm.vertices):
+                colors = vc[:, :3].astype(np.float32) / 255.0
+        elif kind == "face":
+            # spread face colours onto vertices (last face wins): good enough for shading
+            fc = np.asarray(visual.face_colors)[:, :3].astype(np.float32) / 255.0
+            colors = np.zeros((len(tm.vertices), 3), np.float32)
+            colors[np.asarray(tm.faces).reshape(-1)] = np.repeat(fc, 3, axis=0)
+    return Mesh(np.asarray(tm.vertices), np.asarray(tm.faces), colors)
+
+
+def load_mesh(path: str | os.PathLike) -> Mesh:
+    """Load a triangle mesh with trimesh, keeping vertex order and vertex colours.
+
+    Vertices are not merged or reordered (``process=False``), so indices match the file.
+
+    Raises:
+        FileNotFoundError: the file does not exist.
+        ValueError: the file cannot be parsed as a triangle mesh (the message names the file).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"mesh file not found: {path}")
+    try:
+        import trimesh
+    except ImportError as e:  # pragma: no cover
+        raise ImportError("load_mesh needs trimesh: pip install 'kdfvote[geometry]'") from e
+    try:
+        tm = trimesh.load(str(path), force="mesh", process=False)
+    except Exception as e:  # noqa: BLE001 - trimesh raises many kinds
+        raise ValueError(f"{path}: cannot read mesh ({type(e).__name__}: {e})") from e
+    if not hasattr(tm, "faces") or len(getattr(tm, "vertices", [])) == 0:
+        raise ValueError(f"{path}: no triangle mesh in file")
+    try:
+        return _from_trimesh(tm)
+    except ValueError as e:
+        raise ValueError(f"{path}: {e}") from e

@@ -1,0 +1,181 @@
+"""kdfvote.data.augment: crops keep keypoints, K and masks consistent; everything is seeded."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from conftest import require
+
+cv2 = require("cv2")
+
+from kdfvote.data.augment import augment, bbox_from_mask, crop_around, photometric  # noqa: E402
+
+
+def _rot(rng):
+    q = rng.standard_normal(4)
+    q /= np.linalg.norm(q)
+    w, x, y, z = q
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def _project(K, R, t, X):
+    p = (K @ (X @ R.T + t).T).T
+    return p[:, :2] / p[:, 2:]
+
+
+def _item(seed=0, h=480, w=640):
+    rng = np.random.default_rng(seed)
+    K = np.array([[572.4, 0, 325.3], [0, 573.6, 242.0], [0, 0, 1]])
+    R = _rot(rng)
+    t = np.array([30.0, -20.0, 800.0])
+    X = rng.uniform(-50, 50, size=(8, 3))
+    kp = _project(K, R, t, X)
+    image = rng.integers(0, 256, size=(h, w, 3), dtype=np.uint8)
+    mask = np.zeros((h, w), bool)
+    x0, y0 = np.floor(kp.min(0)).astype(int)
+    x1, y1 = np.ceil(kp.max(0)).astype(int)
+    mask[y0 : y1 + 1, x0 : x1 + 1] = True
+    return {
+        "image": image,
+        "mask": mask,
+        "mask_visib": mask.copy(),
+        "keypoints_2d": kp,
+        "keypoints_3d": X,
+        "K": K,
+        "R": R,
+        "t": t,
+        "obj_id": 5,
+    }
+
+
+class TestCropAround:
+    def test_shapes_and_types(self):
+        it = _item()
+        out = crop_around(it, (128, 96), np.random.default_rng(1))
+        assert out["image"].shape == (96, 128, 3) and out["image"].dtype == np.uint8
+        assert out["mask"].shape == (96, 128) and out["mask"].dtype == np.bool_
+        assert out["mask_visib"].dtype == np.bool_
+        assert out["crop"].shape == (2, 3)
+        assert out["obj_id"] == 5 and out["R"] is it["R"]
+        assert "mask_occluded" not in out
+        out = crop_around(it, 64)
+        assert out["image"].shape == (64, 64, 3)
+
+    @pytest.mark.parametrize("seed", range(5))
+    def test_keypoints_consistent_with_K(self, seed):
+        it = _item(seed)
+        out = crop_around(it, 256, np.random.default_rng(seed))
+        kp = _project(out["K"], it["R"], it["t"], it["keypoints_3d"])
+        np.testing.assert_allclose(kp, out["keypoints_2d"], atol=1e-9)
+        A = out["crop"]
+        np.testing.assert_allclose(it["keypoints_2d"] @ A[:, :2].T + A[:, 2], kp, atol=1e-9)
+
+    def test_pixels_follow_the_affine(self):
+        # A single bright pixel lands where the affine sends its centre.
+        it = _item()
+        it["image"][:] = 0
+        it["mask"][:] = False
+        it["mask"][200:260, 300:360] = True
+        it.pop("keypoints_2d")
+        it["image"][230, 330] = 255
+        out = crop_around(it, 121, None, scale_range=(2.0, 2.0))
+        A = out["crop"]
+        assert A[0, 0] == pytest.approx(121 / 118)  # box w = 359 - 300 (BOP convention)
+        x, y = A @ np.array([330.0, 230.0, 1.0])
+        g = out["image"][..., 0].astype(float)
+        iy, ix = np.unravel_index(np.argmax(g), g.shape)
+        assert abs(ix - x) <= 0.5 and abs(iy - y) <= 0.5
+        # centred crop: the box centre maps to the output centre
+        np.testing.assert_allclose(A @ np.array([329.5, 229.5, 1.0]), [60.0, 60.0], atol=1e-9)
+
+    def test_mask_follows_keypoints(self):
+        it = _item(3)
+        out = crop_around(it, 200, np.random.default_rng(0))
+        ys, xs = np.nonzero(out["mask"])
+        kp = out["keypoints_2d"]
+        assert xs.min() <= kp[:, 0].min() + 1 and xs.max() >= kp[:, 0].max() - 1
+        assert ys.min() <= kp[:, 1].min() + 1 and ys.max() >= kp[:, 1].max() - 1
+
+    def test_outside_is_zero(self):
+        it = _item()
+        it["image"][:] = 200
+        it["mask"][:] = False
+        it["mask"][0:10, 0:10] = True  # object in the corner: the crop leaves the image
+        out = crop_around(it, 64, None)
+        assert out["image"][0, 0].sum() == 0 and out["image"][-1, -1].sum() > 0
+
+    def test_bbox_used_and_mapped(self):
+        it = _item()
+        it["bbox"] = (100, 100, 50, 20)
+        out = crop_around(it, 100, None, scale_range=(1.0, 1.0))
+        np.testing.assert_allclose(out["bbox"], [-0.5, 29.5, 100.0, 40.0], atol=1e-9)
+
+    def test_deterministic(self):
+        it = _item()
+        a = crop_around(it, 128, np.random.default_rng(7))
+        b = crop_around(it, 128, np.random.default_rng(7))
+        c = crop_around(it, 128, np.random.default_rng(8))
+        np.testing.assert_array_equal(a["image"], b["image"])
+        np.testing.assert_array_equal(a["crop"], b["crop"])
+        assert not np.array_equal(a["crop"], c["crop"])
+
+    def test_errors(self):
+        it = _item()
+        with pytest.raises(ValueError, match="out_size"):
+            crop_around(it, 0)
+        with pytest.raises(ValueError, match="scale_range"):
+            crop_around(it, 64, scale_range=(2.0, 1.0))
+        with pytest.raises(ValueError, match="jitter"):
+            crop_around(it, 64, jitter=-1)
+        with pytest.raises(ValueError, match="bbox"):
+            crop_around({"image": it["image"], "mask": np.zeros((480, 640), bool)}, 64)
+        with pytest.raises(ValueError, match="keypoints_2d"):
+            crop_around({**it, "keypoints_2d": np.zeros((3, 3))}, 64)
+        with pytest.raises(ValueError, match="mask"):
+            bbox_from_mask(np.zeros((4, 4)))
+
+
+class TestPhotometric:
+    def test_shape_dtype_and_determinism(self):
+        img = np.random.default_rng(0).integers(0, 256, (64, 80, 3), dtype=np.uint8)
+        a = photometric(img, np.random.default_rng(3))
+        b = photometric(img, np.random.default_rng(3))
+        assert a.shape == img.shape and a.dtype == np.uint8
+        np.testing.assert_array_equal(a, b)
+        assert not np.array_equal(a, photometric(img, np.random.default_rng(4)))
+
+    def test_identity_when_disabled(self):
+        img = np.random.default_rng(0).integers(0, 256, (32, 32, 3), dtype=np.uint8)
+        out = photometric(
+            img,
+            np.random.default_rng(0),
+            brightness=0,
+            contrast=0,
+            saturation=0,
+            hue=0,
+            blur_prob=0,
+            noise_std=(0, 0),
+        )
+        np.testing.assert_array_equal(out, img)
+
+    def test_errors(self):
+        with pytest.raises(ValueError, match="image"):
+            photometric(np.zeros((4, 4), np.uint8), np.random.default_rng())
+        with pytest.raises(ValueError, match="blur_prob"):
+            photometric(np.zeros((4, 4, 3), np.uint8), np.random.default_rng(), blur_prob=2)
+
+
+def test_augment_deterministic_and_consistent():
+    it = _item(2)
+    a = augment(it, 128, np.random.default_rng(5))
+    b = augment(it, 128, np.random.default_rng(5))
+    np.testing.assert_array_equal(a["image"], b["image"])
+    kp = _project(a["K"], it["R"], it["t"], it["keypoints_3d"])
+    np.testing.assert_allclose(kp, a["keypoints_2d"], atol=1e-9)

@@ -1,0 +1,132 @@
+"""kdfvote.data.tod: the text-proto parser and the TOD stereo reader (KeyPose sample)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from kdfvote.data.tod import PbtxtError, TODDataset, parse_pbtxt, read_key_targets, read_pbtxt
+
+from conftest import require, require_data
+
+
+class TestParser:
+    def test_syntax(self):
+        text = """
+        # a comment
+        a: 1  b: -2.5e-3 c: 7f
+        name: "q\\"uo\\nte" name: 'single' 'joined'
+        flag: true other: False kind: ENUM_VALUE
+        inf_val: -inf nan_val: nan hex: 0x1F
+        sub { x: 1; y: 2, }
+        sub: < x: 3 >
+        lst: [1, 2, 3] msgs: [{ z: 1 }, { z: 2 }]
+        empty {}
+        """
+        d = parse_pbtxt(text)
+        assert d["a"] == [1] and isinstance(d["a"][0], int)
+        assert d["b"] == [-0.0025] and d["c"] == [7.0]
+        assert d["name"] == ['q"uo\nte', "singlejoined"]
+        assert d["flag"] == [True] and d["other"] == [False] and d["kind"] == ["ENUM_VALUE"]
+        assert d["inf_val"][0] == -np.inf and np.isnan(d["nan_val"][0]) and d["hex"] == [31]
+        assert d["sub"] == [{"x": [1], "y": [2]}, {"x": [3]}]
+        assert d["lst"] == [1, 2, 3] and d["msgs"] == [{"z": [1]}, {"z": [2]}]
+        assert d["empty"] == [{}]
+
+    @pytest.mark.parametrize(
+        "text, where",
+        [
+            ("a { b: 1", "end of input"),
+            ("a: 1 }", "1:6"),
+            ("a: ", "end of input"),
+            ("a 1", "1:3"),
+            ("a: 1\n b: @", "2:5"),
+            ("a: [1, 2", "']'"),
+        ],
+    )
+    def test_errors_locate_the_problem(self, text, where):
+        with pytest.raises(PbtxtError, match="src.pbtxt") as e:
+            parse_pbtxt(text, source="src.pbtxt")
+        assert where in str(e.value)
+
+    def test_files(self, tmp_path):
+        p = tmp_path / "x.pbtxt"
+        with pytest.raises(FileNotFoundError, match="x.pbtxt"):
+            read_pbtxt(p)
+        p.write_text("kp_target { camera { fx: 1 } }")
+        with pytest.raises(ValueError, match="x.pbtxt.*transform"):
+            read_key_targets(p)
+        p.write_text("kp_target { transform { element: 1 } }")
+        with pytest.raises(ValueError, match="16 elements"):
+            read_key_targets(p)
+
+
+@pytest.fixture(scope="module")
+def tod():
+    return TODDataset(require_data("tod"))
+
+
+class TestTOD:
+    def test_frames_and_params(self, tod):
+        assert len(tod) == 3
+        p = tod.data_params()
+        assert (p["resx"], p["resy"], p["num_kp"]) == (1280, 720, 2)
+        assert p["camera"]["baseline"] == pytest.approx(0.120007)
+
+    def test_values_from_the_files(self, tod):
+        # hand-copied from bottle_0/texture_5_pose_0/000001_L.pbtxt and _R.pbtxt
+        it = tod[0]
+        assert it["frame"] == "000001"
+        cam = it["camera"]
+        assert (cam["fx"], cam["fy"], cam["cx"], cam["cy"]) == pytest.approx(
+            (675.61713, 675.61713, 632.1181, 338.28537)
+        )
+        assert it["baseline"] == pytest.approx(0.120007)
+        np.testing.assert_allclose(
+            it["K"], [[675.61713, 0, 632.1181], [0, 675.61713, 338.28537], [0, 0, 1]]
+        )
+        np.testing.assert_allclose(
+            it["keypoints_left"],
+            [[417.01191, 412.04999, 0.75923024], [417.13662, 479.85671, 0.78489091]],
+        )
+        np.testing.assert_allclose(it["keypoints_right"][:, 0], [310.22114, 313.83719])
+        np.testing.assert_array_equal(it["visible_left"], [1.0, 1.0])
+        T = it["transform_left"]
+        assert T[0, 0] == pytest.approx(-0.75454066) and T[0, 3] == pytest.approx(0.35567248)
+        assert T[2, 3] == pytest.approx(0.99051199)
+        np.testing.assert_array_equal(T[3], [0, 0, 0, 1])
+        # the right camera sits one baseline to the right: t_R = t_L - (b, 0, 0)
+        np.testing.assert_allclose(
+            it["transform_right"][:, 3] - T[:, 3], [-0.120007, 0, 0, 0], atol=1e-7
+        )
+        np.testing.assert_allclose(it["transform_right"][:3, :3], T[:3, :3])
+        assert len(it["proj_targets_left"]) == 6
+
+    def test_stereo_depth_matches_z(self, tod):
+        for it in tod:
+            uL, uR = it["keypoints_left"][:, 0], it["keypoints_right"][:, 0]
+            np.testing.assert_allclose(it["keypoints_left"][:, 1], it["keypoints_right"][:, 1])
+            z = it["camera"]["fx"] * it["baseline"] / (uL - uR)
+            np.testing.assert_allclose(z, it["keypoints_left"][:, 2], rtol=1e-4)
+            # back-projection reprojects to (u, v)
+            X = it["keypoints_cam"]
+            p = X @ it["K"].T
+            np.testing.assert_allclose(p[:, :2] / p[:, 2:], it["keypoints_2d"], atol=1e-9)
+
+    def test_images_and_mask(self, tod):
+        require("cv2")
+        it = tod[1]
+        assert it["image_left"].shape == (720, 1280, 3) and it["image_left"].dtype == np.uint8
+        assert it["image_right"].shape == (720, 1280, 3)
+        assert it["mask"].dtype == np.bool_ and it["mask"].shape == (720, 1280)
+        assert 0 < it["mask"].mean() < 0.2
+        # the keypoints (the bottle's top and bottom centres) lie on or near its mask
+        ys, xs = np.nonzero(it["mask"])
+        for u, v in it["keypoints_2d"]:
+            assert np.min(np.hypot(xs - u, ys - v)) < 10
+
+    def test_errors(self, tmp_path):
+        with pytest.raises(FileNotFoundError, match="nowhere"):
+            TODDataset(tmp_path / "nowhere")
+        with pytest.raises(FileNotFoundError, match="no TOD frames"):
+            TODDataset(tmp_path)
