@@ -40,7 +40,8 @@ def demo_object():
 
     base = trimesh.creation.box(extents=(90.0, 60.0, 40.0))
     wedge = trimesh.creation.box(extents=(40.0, 60.0, 30.0))
-    wedge.apply_translation((-25.0, 0.0, 35.0))
+    # Sunk 1 mm into the base: coplanar faces would z-fight.
+    wedge.apply_translation((-25.0, 0.0, 34.0))
     mesh = trimesh.util.concatenate([base, wedge])
     for _ in range(3):
         mesh = mesh.subdivide()
