@@ -3,6 +3,17 @@
 import numpy as np
 import numpy.typing as npt
 
+__all__ = [
+    "__version__",
+    "hypotheses",
+    "score",
+    "vote",
+    "default_threads",
+    "_after_fork_in_child",
+    "direction_vote",
+    "rasterize",
+]
+
 __version__: str
 
 def hypotheses(

@@ -135,7 +135,12 @@ fn vote<'py>(
     let covariance = if refine {
         let c: Vec<f64> = results
             .iter()
-            .flat_map(|r| r.covariance.unwrap_or([[f64::NAN; 2]; 2]).into_iter().flatten())
+            .flat_map(|r| {
+                r.covariance
+                    .unwrap_or([[f64::NAN; 2]; 2])
+                    .into_iter()
+                    .flatten()
+            })
             .collect();
         Some(c.into_pyarray(py).reshape([b, k, 2, 2])?)
     } else {
