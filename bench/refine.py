@@ -19,8 +19,9 @@ import numpy as np
 import kdfvote
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-from scenes import blob, corrupt, disc, exact_field, stick  # noqa: E402
 from vote import RESULTS, write_atomic  # noqa: E402
+
+from scenes import blob, corrupt, disc, exact_field, stick  # noqa: E402
 
 
 def scenes():

@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from scenes import disc
 
 from kdfvote.direction import direction_field, direction_vote
+
+from scenes import disc
 
 
 class TestDirectionField:

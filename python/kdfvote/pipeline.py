@@ -135,7 +135,7 @@ class PoseEstimator:
             h, w = item["image"].shape[:2]
             item["bbox"] = roi if roi is not None else (0, 0, w - 1, h - 1)
             item = crop_around(item, (self.input_size[1], self.input_size[0]), None,
-                               scale_range=(1.2, 1.2), jitter=0.0)
+                               scale_range=(1.3, 1.3), jitter=0.0)
         pred = self.model.predict_fields(item["image"])
         mask = pred.mask[0] > self.mask_threshold
         if not mask.any():

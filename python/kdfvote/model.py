@@ -1,0 +1,273 @@
+"""The KDF network: a ResNet encoder, an up-convolution decoder with skip connections back to full
+resolution, and two heads (parameterised distances and mask logits), paper Sec. III-C.
+
+Input: N x 3 x H x W float RGB in [0, 1], any H and W. The model normalises with the ImageNet mean
+and standard deviation itself (``(x - mean) / std``, as torchvision's ImageNet weights expect), pads
+the normalised image with zeros (the mean colour) on the bottom and right to a multiple of 32 and
+crops the outputs back, so a 250 x 300 image gives 250 x 300 fields.
+
+Architecture (strides relative to the input; channels for resnet18/34, x4 for resnet50/101/152)::
+
+    image ─┬─ stem conv 3x3 (32) ─────────────────────────────────── s1 ──────┐
+           └─ conv1/bn/relu (64) s2 ─ maxpool/layer1 (64) s4 ─ layer2 (128) s8
+              ─ layer3 (256) s16 ─ layer4 (512) s32
+    decoder: at each of s16, s8, s4, s2, s1: ConvTranspose 2x2/2, concatenate the skip,
+             two conv 3x3 + BN + ReLU  (256, 128, 64, 64, 32 channels)
+    heads at s1: one conv 1x1 -> K + 1 channels, split into
+                 kdf  = channels 0..K-1 (t = log(D / r)) and mask = channel K (logits)
+
+(PVNet's layout: one output convolution for the vertex fields and the segmentation. Separate
+1x1 convolutions are the same maths, but a 1-channel output convolution is ~10x slower per FLOP in
+oneDNN's CPU backward, and extra full-resolution 3x3 head convolutions doubled the step time at
+256 x 256 on the CPU.)
+
+The encoder is torchvision's ResNet built with ``weights=None``; ``pretrained`` loads weights from a
+local file only (a torchvision-style ResNet state dict or a kdfvote checkpoint), never a download.
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Any, NamedTuple
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from . import kdf as _kdf
+
+__all__ = ["BACKBONES", "IMAGENET_MEAN", "IMAGENET_STD", "KDFNet", "Prediction"]
+
+IMAGENET_MEAN = (0.485, 0.456, 0.406)
+IMAGENET_STD = (0.229, 0.224, 0.225)
+
+#: Supported encoders: torchvision constructor names.
+BACKBONES = ("resnet18", "resnet34", "resnet50", "resnet101", "resnet152")
+
+_DECODER = (256, 128, 64, 64, 32)  # channels at strides 16, 8, 4, 2, 1
+_STEM = 32  # channels of the full-resolution input features
+
+
+class Prediction(NamedTuple):
+    """Output of :meth:`KDFNet.predict_fields`, ready for :func:`kdfvote.vote`.
+
+    Attributes:
+        distances: (N, K, H, W) float32 decoded distances in pixels.
+        mask: (N, H, W) float32 mask probabilities in [0, 1] (threshold at 0.5 for the vote's mask).
+        t: (N, K, H, W) float32 raw parameterised outputs.
+    """
+
+    distances: Any
+    mask: Any
+    t: Any
+
+
+def _conv_bn_relu(cin: int, cout: int) -> nn.Sequential:
+    return nn.Sequential(
+        nn.Conv2d(cin, cout, 3, padding=1, bias=False), nn.BatchNorm2d(cout), nn.ReLU(inplace=True)
+    )
+
+
+class _Up(nn.Module):
+    """ConvTranspose 2x2 stride 2, concatenate the skip, two conv 3x3 + BN + ReLU."""
+
+    def __init__(self, cin: int, cskip: int, cout: int) -> None:
+        super().__init__()
+        self.up = nn.ConvTranspose2d(cin, cout, 2, stride=2)
+        self.conv = nn.Sequential(_conv_bn_relu(cout + cskip, cout), _conv_bn_relu(cout, cout))
+
+    def forward(self, x: torch.Tensor, skip: torch.Tensor) -> torch.Tensor:
+        return self.conv(torch.cat([self.up(x), skip], dim=1))
+
+
+def _build_resnet(name: str) -> nn.Module:
+    import torchvision
+
+    if name not in BACKBONES:
+        raise ValueError(f"backbone: expected one of {BACKBONES}, got {name!r}")
+    net = getattr(torchvision.models, name)(weights=None)
+    del net.fc, net.avgpool  # fully convolutional
+    return net
+
+
+class KDFNet(nn.Module):
+    """ResNet encoder + up-convolution decoder with skips; outputs ``kdf`` and ``mask``.
+
+    Args:
+        num_keypoints: K, the number of keypoint distance fields.
+        backbone: one of ``BACKBONES`` ("resnet18", "resnet34", "resnet50", ...).
+        pretrained: optional local path: a torchvision ResNet state dict (loaded into the encoder;
+            ``fc.*`` keys ignored) or a kdfvote checkpoint (every tensor whose name and shape match
+            is loaded, so a checkpoint for another K still gives its encoder and decoder).
+        r: the r of the parameterisation the network is trained with; :meth:`predict_fields` decodes
+            with it (stored in checkpoints).
+
+    ``forward(x)`` takes (N, 3, H, W) float in [0, 1] and returns ``{"kdf": (N, K, H, W) t,
+    "mask": (N, 1, H, W) logits}``.
+    """
+
+    def __init__(
+        self,
+        num_keypoints: int,
+        backbone: str = "resnet18",
+        pretrained: str | os.PathLike | None = None,
+        *,
+        r: float = _kdf.DEFAULT_R,
+    ) -> None:
+        super().__init__()
+        if int(num_keypoints) < 1:
+            raise ValueError(f"num_keypoints: expected >= 1, got {num_keypoints}")
+        self.num_keypoints = int(num_keypoints)
+        self.backbone_name = backbone
+        self.r = float(r)
+        self.encoder = _build_resnet(backbone)
+        c2 = self.encoder.conv1.out_channels
+        c4, c8, c16, c32 = (
+            _last_channels(getattr(self.encoder, f"layer{i}")) for i in (1, 2, 3, 4)
+        )
+        d16, d8, d4, d2, d1 = _DECODER
+        self.stem = _conv_bn_relu(3, _STEM)
+        self.up16 = _Up(c32, c16, d16)
+        self.up8 = _Up(d16, c8, d8)
+        self.up4 = _Up(d8, c4, d4)
+        self.up2 = _Up(d4, c2, d2)
+        self.up1 = _Up(d2, _STEM, d1)
+        # The two heads, kdf (K channels) and mask (1), as one 1x1 convolution: the same as two
+        # 1x1 heads on these features, and one full-resolution pass instead of two on the CPU.
+        self.head = nn.Conv2d(d1, self.num_keypoints + 1, 1)
+        self.register_buffer("mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
+        if pretrained is not None:
+            self.load_pretrained(pretrained)
+
+    # --------------------------------------------------------------------------------- forward
+    def forward(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
+        if x.ndim != 4 or x.shape[1] != 3:
+            raise ValueError(f"x: expected (N, 3, H, W), got shape {tuple(x.shape)}")
+        h, w = x.shape[-2:]
+        x = (x - self.mean) / self.std
+        ph, pw = (-h) % 32, (-w) % 32
+        if ph or pw:
+            x = F.pad(x, (0, pw, 0, ph))
+        e = self.encoder
+        s1 = self.stem(x)
+        s2 = e.relu(e.bn1(e.conv1(x)))
+        s4 = e.layer1(e.maxpool(s2))
+        s8 = e.layer2(s4)
+        s16 = e.layer3(s8)
+        s32 = e.layer4(s16)
+        y = self.up16(s32, s16)
+        y = self.up8(y, s8)
+        y = self.up4(y, s4)
+        y = self.up2(y, s2)
+        y = self.head(self.up1(y, s1))[..., :h, :w]
+        k = self.num_keypoints
+        return {"kdf": y[:, :k], "mask": y[:, k:]}
+
+    # ------------------------------------------------------------------------------- inference
+    @torch.no_grad()
+    def predict_fields(self, images: Any, r: float | None = None) -> Prediction:
+        """Run the network in eval mode and decode its fields for :func:`kdfvote.vote`.
+
+        Args:
+            images: a NumPy H x W x 3 uint8 RGB image, a list of them (one size), an N x H x W x 3
+                uint8 array, or a torch N x 3 x H x W float tensor in [0, 1].
+            r: the r to decode with; defaults to ``self.r`` (the one the network was trained with,
+                whatever the input size).
+
+        Returns:
+            :class:`Prediction` (distances (N, K, H, W), mask (N, H, W), t (N, K, H, W), all
+            float32): NumPy arrays for NumPy input, tensors on the model's device for a tensor.
+        """
+        r = self.r if r is None else float(r)
+        as_numpy = not isinstance(images, torch.Tensor)
+        device = next(self.parameters()).device
+        x = _images_to_tensor(images).to(device)
+        was_training = self.training
+        self.eval()
+        try:
+            out = self(x)
+        finally:
+            self.train(was_training)
+        t = out["kdf"].float()
+        dist = _kdf.decode(t, r)
+        mask = torch.sigmoid(out["mask"].float())[:, 0]
+        if as_numpy:
+            return Prediction(dist.cpu().numpy(), mask.cpu().numpy(), t.cpu().numpy())
+        return Prediction(dist, mask, t)
+
+    # ----------------------------------------------------------------------------- weights I/O
+    def load_pretrained(self, path: str | os.PathLike) -> list[str]:
+        """Load weights from a local file (never a download); returns the names that were loaded.
+
+        A kdfvote checkpoint loads every tensor whose name and shape match; any other file is read
+        as a torchvision ResNet state dict and loaded strictly into the encoder (``fc.*`` dropped).
+        """
+        obj = torch.load(os.fspath(path), map_location="cpu", weights_only=True)
+        from .checkpoint import is_checkpoint
+
+        if is_checkpoint(obj):
+            own = self.state_dict()
+            sd = {
+                k: v for k, v in obj["model"].items() if k in own and own[k].shape == v.shape
+            }
+            self.load_state_dict(sd, strict=False)
+            return sorted(sd)
+        sd = obj.get("state_dict", obj) if isinstance(obj, dict) else None
+        if not isinstance(sd, dict):
+            raise ValueError(f"pretrained: {path} is neither a kdfvote checkpoint nor a state dict")
+        sd = {k.removeprefix("module."): v for k, v in sd.items() if not k.startswith("fc.")}
+        self.encoder.load_state_dict(sd, strict=True)
+        return sorted(f"encoder.{k}" for k in sd)
+
+    @classmethod
+    def from_checkpoint(cls, path: str | os.PathLike, map_location: Any = "cpu") -> KDFNet:
+        """Build the network a checkpoint describes and load its weights (eval mode).
+
+        The checkpoint's metadata (object name, 3D keypoints, input size, config) is kept in
+        ``model.checkpoint_meta``.
+        """
+        from .checkpoint import load_checkpoint
+
+        ckpt = load_checkpoint(path, map_location=map_location)
+        args = ckpt["model_args"]
+        model = cls(args["num_keypoints"], args["backbone"], r=ckpt["r"])
+        model.load_state_dict(ckpt["model"])
+        model.checkpoint_meta = {
+            k: ckpt.get(k)
+            for k in ("object", "input_size", "r", "config", "command", "versions", "step")
+        }
+        if isinstance(map_location, (str, torch.device)):
+            model.to(torch.device(map_location))
+        return model.eval()
+
+
+def _last_channels(layer: nn.Sequential) -> int:
+    block = layer[-1]
+    return (block.conv3 if hasattr(block, "conv3") else block.conv2).out_channels
+
+
+def _images_to_tensor(images: Any) -> torch.Tensor:
+    if isinstance(images, torch.Tensor):
+        if images.ndim != 4 or images.shape[1] != 3:
+            raise ValueError(f"images: expected an N x 3 x H x W tensor, got {tuple(images.shape)}")
+        return images.float()
+    if isinstance(images, (list, tuple)):
+        if not images:
+            raise ValueError("images: empty list")
+        shapes = {np.shape(im) for im in images}
+        if len(shapes) != 1:
+            raise ValueError(f"images: all images must have one size, got {sorted(shapes)}")
+        arr = np.stack([np.asarray(im) for im in images])
+    else:
+        arr = np.asarray(images)
+        if arr.ndim == 3:
+            arr = arr[None]
+    if arr.ndim != 4 or arr.shape[-1] != 3:
+        raise ValueError(f"images: expected H x W x 3 RGB image(s), got shape {arr.shape}")
+    if arr.dtype == np.uint8:
+        x = torch.from_numpy(np.ascontiguousarray(arr)).float().div_(255.0)
+    else:
+        x = torch.from_numpy(np.ascontiguousarray(arr, dtype=np.float32))
+    return x.permute(0, 3, 1, 2).contiguous()

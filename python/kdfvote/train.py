@@ -1,0 +1,721 @@
+"""Training the KDF network (paper Sec. III-C): the dataset wrapper, the loop, and the CLI hooks.
+
+- :class:`KDFTrainingSet` turns item dicts (image, mask, keypoints_2d, ...) into tensors: random
+  object-centred crops and photometric augmentation (``kdfvote.data.augment``), the ground-truth
+  field encoded as t = log(D / r), the mask.
+- :func:`train` runs AdamW with a linear warm-up and a cosine decay, the distance-limited soft-L1
+  KDF loss (or the symmetric permutation loss) plus a BCE mask loss, mixed precision on CUDA, a tqdm
+  bar, a JSONL metrics log and atomic single-file checkpoints it can resume from exactly.
+- :func:`add_arguments` / :func:`run` are the ``kdfvote train`` command.
+
+Reproducibility: ``torch.manual_seed(seed)`` before the model is built; epoch e's order is a
+permutation drawn from ``SeedSequence(seed, spawn_key=(0, e))``; sample i of epoch e is augmented
+with ``default_rng(SeedSequence(seed, spawn_key=(1, e, i)))``, whichever worker loads it; workers'
+global NumPy / ``random`` / torch seeds come from the loader's generator seeded from (seed, epoch).
+On the CPU the same config gives the same losses, and a run resumed from a checkpoint gives the
+losses the uninterrupted run would have.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import importlib
+import json
+import math
+import os
+import random
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import torch
+from torch.utils.data import DataLoader, Dataset, Sampler
+
+from . import kdf as _kdf
+from .checkpoint import load_checkpoint, save_checkpoint
+from .losses import (
+    DEFAULT_E,
+    distance_limited_kdf_loss,
+    kdf_loss,
+    mask_loss,
+    symmetric_kdf_loss,
+)
+from .model import BACKBONES, KDFNet
+
+__all__ = [
+    "KDFTrainingSet",
+    "RunSummary",
+    "TrainConfig",
+    "add_arguments",
+    "config_from_args",
+    "lr_factor",
+    "run",
+    "train",
+]
+
+CHECKPOINT_NAME = "checkpoint.pt"
+LOG_NAME = "metrics.jsonl"
+
+
+# ------------------------------------------------------------------------------------ config
+@dataclass
+class TrainConfig:
+    """Every hyperparameter of a training run (stored in its checkpoints).
+
+    Attributes:
+        out_dir: folder for ``checkpoint.pt``, ``metrics.jsonl`` and ``config.json``.
+        dataset: "toy" (``kdfvote.data.toy.SwabDataset``) or "bop" (``kdfvote.data.synth``);
+            ignored when :func:`train` gets a ``source``.
+        dataset_size: number of toy / synthetic images.
+        data_root: BOP root folder (dataset "bop").
+        obj_id: BOP object id (dataset "bop").
+        fps_keypoints: dataset "bop": farthest-point-sampled keypoints on the model; K is this
+            plus one (the bounding-box centre), 9 by default as in PVNet and the paper.
+        backbone: ResNet encoder, one of ``kdfvote.model.BACKBONES``.
+        pretrained: local torchvision ResNet state dict or kdfvote checkpoint to start from.
+        input_size: side of the square training crops in pixels.
+        r: r of t = log(D / r); None gives ``kdf.radius_for_size(input_size, input_size)``.
+        epochs: passes over the data (used when ``max_steps`` is None).
+        max_steps: total optimisation steps; overrides ``epochs``.
+        batch_size: images per step (the last incomplete batch of an epoch is dropped).
+        lr: peak learning rate of AdamW.
+        weight_decay: AdamW decoupled weight decay (not applied to biases and BatchNorm).
+        warmup_steps: linear warm-up from 0 to ``lr``, then cosine decay to ``lr * min_lr_ratio``.
+        min_lr_ratio: final learning rate as a fraction of ``lr``.
+        grad_clip: clip the global gradient norm to this (None: no clipping).
+        e: soft-L1 threshold of the KDF loss (units of t).
+        max_distance: train the KDF only on elements within this many pixels of the keypoint
+            (the paper's 64); None trains on all elements.
+        mask_weight: weight of the mask loss.
+        dice_weight: weight of the dice term of the mask loss.
+        symmetry_perms: (P, K) keypoint permutations for an object with discrete symmetries (the
+            identity is added if missing); None: no symmetry (or the source's ``symmetry_perms``).
+        augment: random crops and photometric augmentation.
+        num_workers: DataLoader worker processes (forked on Linux).
+        log_every: write a metrics line every this many steps (and at the last step).
+        checkpoint_every: write the checkpoint every this many steps (and at the end); 0: only at
+            the end.
+        resume: checkpoint to resume from (continues its run: step, optimizer, schedule).
+        device: "auto" (CUDA if available), "cpu", "cuda", "cuda:1", ...
+        amp: mixed precision (autocast float16 + GradScaler); used on CUDA only.
+        deterministic: on CUDA, deterministic cuDNN kernels instead of autotuned ones.
+        seed: seeds everything (see the module docstring).
+        progress: show a tqdm progress bar.
+    """
+
+    out_dir: str = "runs/kdfnet"
+    dataset: str = "toy"
+    dataset_size: int = 2000
+    data_root: str | None = None
+    obj_id: int | None = None
+    fps_keypoints: int = 8
+    backbone: str = "resnet18"
+    pretrained: str | None = None
+    input_size: int = 256
+    r: float | None = None
+    epochs: int = 20
+    max_steps: int | None = None
+    batch_size: int = 8
+    lr: float = 1e-3
+    weight_decay: float = 1e-4
+    warmup_steps: int = 500
+    min_lr_ratio: float = 0.01
+    grad_clip: float | None = 10.0
+    e: float = DEFAULT_E
+    max_distance: float | None = 64.0
+    mask_weight: float = 1.0
+    dice_weight: float = 0.0
+    symmetry_perms: list[list[int]] | None = None
+    augment: bool = True
+    num_workers: int = 2
+    log_every: int = 10
+    checkpoint_every: int = 1000
+    resume: str | None = None
+    device: str = "auto"
+    amp: bool = True
+    deterministic: bool = False
+    seed: int = 0
+    progress: bool = True
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> TrainConfig:
+        names = {f.name for f in dataclasses.fields(cls)}
+        return cls(**{k: v for k, v in d.items() if k in names})
+
+
+@dataclass(frozen=True)
+class RunSummary:
+    """What :func:`train` returns.
+
+    Attributes:
+        out_dir, checkpoint, log: the run's folder, checkpoint file and JSONL log.
+        steps: optimisation steps done in total (including those before a resume).
+        epoch: epochs completed (fractional).
+        loss, loss_kdf, loss_mask: losses at the last step.
+        images_per_s: training throughput of this invocation (data loading included).
+        elapsed_s: wall time of this invocation.
+        device: the torch device used.
+    """
+
+    out_dir: str
+    checkpoint: str
+    log: str
+    steps: int
+    epoch: float
+    loss: float
+    loss_kdf: float
+    loss_mask: float
+    images_per_s: float
+    elapsed_s: float
+    device: str
+    history: list[dict[str, Any]] = field(default_factory=list, repr=False)
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d.pop("history")
+        return d
+
+
+# ----------------------------------------------------------------------------------- dataset
+def _sample_rng(seed: int, epoch: int, index: int) -> np.random.Generator:
+    return np.random.default_rng(np.random.SeedSequence(int(seed), spawn_key=(1, epoch, index)))
+
+
+class KDFTrainingSet(Dataset):
+    """Item dicts -> training tensors.
+
+    Args:
+        source: a sequence of dicts with ``image`` (H, W, 3) uint8 RGB, ``mask`` (H, W) (nonzero =
+            object) and ``keypoints_2d`` (K, 2) (x, y) pixels; optional ``K``, ``bbox``, ...
+            (e.g. ``kdfvote.data.toy.SwabDataset``, ``kdfvote.data.synth.SynthDataset``).
+        input_size: output side (int) or (H, W).
+        r: r of the encoding; None gives ``kdf.radius_for_size(*input_size)``.
+        augment: a random ``crop_around`` (object-centred, random scale and shift) and
+            ``photometric`` jitter per sample. Without it an image of the input size is used as is,
+            any other is centre-cropped around the object (``crop_around(item, size, None)``).
+        seed: seeds the per-sample generators.
+
+    ``ds[i]`` (epoch ``ds.epoch``, default 0) or ``ds[(epoch, i)]`` is a dict: ``image`` (3, H, W)
+    float32 in [0, 1], ``kdf`` (K, H, W) float32 encoded t, ``mask`` (H, W) float32 0/1,
+    ``keypoints`` (K, 2) float32 (in the crop), ``index`` int. Sample (epoch, i) is the same
+    whichever process loads it.
+    """
+
+    def __init__(
+        self,
+        source: Sequence[dict[str, Any]],
+        *,
+        input_size: int | tuple[int, int] = 256,
+        r: float | None = None,
+        augment: bool = True,
+        seed: int = 0,
+    ) -> None:
+        self.source = source
+        if isinstance(input_size, (int, np.integer)):
+            input_size = (int(input_size), int(input_size))
+        self.input_size = (int(input_size[0]), int(input_size[1]))
+        if min(self.input_size) <= 0:
+            raise ValueError(f"input_size: expected positive sizes, got {input_size}")
+        self.r = _kdf.radius_for_size(*self.input_size) if r is None else float(r)
+        self.augment = bool(augment)
+        self.seed = int(seed)
+        self.epoch = 0
+        self._aug = importlib.import_module("kdfvote.data.augment")
+
+    def __len__(self) -> int:
+        return len(self.source)
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = int(epoch)
+
+    @property
+    def keypoints_3d(self) -> Any:
+        return getattr(self.source, "keypoints_3d", None)
+
+    @property
+    def object_name(self) -> str | None:
+        for name in ("object_name", "name"):
+            v = getattr(self.source, name, None)
+            if isinstance(v, str):
+                return v
+        return None
+
+    def _out_size(self) -> int | tuple[int, int]:
+        h, w = self.input_size
+        return h if h == w else (w, h)  # crop_around takes an int or (W, H)
+
+    def prepare(self, item: dict[str, Any], rng: np.random.Generator) -> dict[str, Any]:
+        """Crop / augment one item dict and build its tensors (see the class docstring)."""
+        h, w = self.input_size
+        box = item.get("bbox")
+        if not np.any(item["mask"]) and (box is None or min(np.ravel(box)[2:4]) <= 0):
+            # no object in view: crop around the whole image (the fields are still defined)
+            ih, iw = np.shape(item["image"])[:2]
+            item["bbox"] = np.array([0.0, 0.0, iw, ih])
+        if self.augment:
+            item = self._aug.crop_around(item, self._out_size(), rng)
+            item["image"] = self._aug.photometric(item["image"], rng)
+        elif np.shape(item["image"])[:2] != (h, w):
+            item = self._aug.crop_around(item, self._out_size(), None)
+        image = np.asarray(item["image"])
+        if image.shape != (h, w, 3) or image.dtype != np.uint8:
+            raise ValueError(f"item['image']: expected ({h}, {w}, 3) uint8, got {image.shape} "
+                             f"{image.dtype}")
+        kp = np.asarray(item["keypoints_2d"], dtype=np.float64)
+        t = _kdf.encode(_kdf.field(kp, h, w), self.r)
+        mask = np.asarray(item["mask"]) != 0
+        return {
+            "image": torch.from_numpy(np.ascontiguousarray(image.transpose(2, 0, 1))).float() / 255,
+            "kdf": torch.from_numpy(t),
+            "mask": torch.from_numpy(mask.astype(np.float32)),
+            "keypoints": torch.from_numpy(kp.astype(np.float32)),
+        }
+
+    def __getitem__(self, key: int | tuple[int, int]) -> dict[str, Any]:
+        epoch, index = key if isinstance(key, tuple) else (self.epoch, key)
+        index = int(index)
+        out = self.prepare(dict(self.source[index]), _sample_rng(self.seed, int(epoch), index))
+        out["index"] = index
+        return out
+
+
+class _EpochBatches(Sampler):
+    """Batches of (epoch, index) keys for one epoch, from batch ``start`` on (drop_last)."""
+
+    def __init__(self, n: int, batch_size: int, seed: int, epoch: int, start: int = 0) -> None:
+        self.n, self.batch_size, self.seed = n, batch_size, seed
+        self.epoch, self.start = epoch, start
+
+    def __len__(self) -> int:
+        return max(0, self.n // self.batch_size - self.start)
+
+    def __iter__(self):
+        ss = np.random.SeedSequence(self.seed, spawn_key=(0, self.epoch))
+        order = np.random.default_rng(ss).permutation(self.n)
+        for b in range(self.start, self.n // self.batch_size):
+            chunk = order[b * self.batch_size : (b + 1) * self.batch_size]
+            yield [(self.epoch, int(i)) for i in chunk]
+
+
+def _worker_init(worker_id: int) -> None:
+    """Seed a worker's global RNGs from the loader's per-epoch seed (for third-party code)."""
+    del worker_id
+    seed = torch.utils.data.get_worker_info().seed % 2**32
+    np.random.seed(seed)  # noqa: NPY002 - the legacy global state is what third-party code uses
+    random.seed(seed)
+    torch.manual_seed(seed)
+
+
+# -------------------------------------------------------------------------------------- loop
+def lr_factor(step: int, total_steps: int, warmup_steps: int, min_lr_ratio: float) -> float:
+    """Learning-rate multiplier for the step ``step`` (0-based): linear warm-up, cosine decay.
+
+    ``(step + 1) / warmup_steps`` during warm-up, then ``min_lr_ratio + (1 - min_lr_ratio) *
+    (1 + cos(pi * p)) / 2`` with p going from 0 to 1 over the remaining steps.
+    """
+    if warmup_steps > 0 and step < warmup_steps:
+        return (step + 1) / warmup_steps
+    rest = max(1, total_steps - warmup_steps)
+    p = min(1.0, (step - warmup_steps) / rest)
+    return min_lr_ratio + (1.0 - min_lr_ratio) * 0.5 * (1.0 + math.cos(math.pi * p))
+
+
+def _resolve_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    return torch.device(name)
+
+
+def _make_source(config: TrainConfig) -> Sequence[dict[str, Any]]:
+    if config.dataset == "toy":
+        from .data.toy import SwabDataset
+
+        return SwabDataset(config.dataset_size, seed=config.seed, size=config.input_size)
+    if config.dataset == "bop":
+        if config.data_root is None or config.obj_id is None:
+            raise ValueError("dataset 'bop': set data_root (--data-root) and obj_id (--obj-id)")
+        from .data.bop import BOPDataset
+        from .data.synth import SynthDataset
+        from .keypoints import pvnet_keypoints
+
+        bop = BOPDataset(config.data_root, obj_ids=[int(config.obj_id)])
+        # PVNet's / the paper's keypoints: FPS on the model points + the bounding-box centre
+        kp3d = pvnet_keypoints(bop.model_points(config.obj_id), n_fps=config.fps_keypoints)
+        # rendered at the dataset's resolution and intrinsics; KDFTrainingSet crops around the
+        # object to input_size, as the pipeline crops around a detection at inference
+        return SynthDataset(bop, config.obj_id, config.dataset_size, keypoints_3d=kp3d,
+                            seed=config.seed)
+    raise ValueError(f"dataset: expected 'toy' or 'bop', got {config.dataset!r}")
+
+
+def _symmetry(perms: Any, k: int) -> list[list[int]] | None:
+    if perms is None:
+        return None
+    p = [[int(v) for v in row] for row in perms]
+    if any(sorted(row) != list(range(k)) for row in p):
+        raise ValueError(f"symmetry_perms: every row must be a permutation of 0..{k - 1}")
+    if list(range(k)) not in p:
+        p.insert(0, list(range(k)))
+    return p if len(p) > 1 else None
+
+
+def _param_groups(model: torch.nn.Module, weight_decay: float) -> list[dict[str, Any]]:
+    decay, no_decay = [], []
+    for p in model.parameters():
+        if p.requires_grad:
+            (no_decay if p.ndim <= 1 else decay).append(p)
+    return [
+        {"params": decay, "weight_decay": weight_decay},
+        {"params": no_decay, "weight_decay": 0.0},
+    ]
+
+
+def _trim_log(path: str, last_step: int) -> None:
+    """Keep only the lines of a JSONL log up to ``last_step`` (after a resume)."""
+    if not os.path.exists(path):
+        return
+    with open(path) as f:
+        lines = [ln for ln in f if ln.strip() and json.loads(ln).get("step", 0) <= last_step]
+    tmp = path + ".tmp"
+    with open(tmp, "w") as f:
+        f.writelines(lines)
+    os.replace(tmp, path)
+
+
+_MODEL_KEYS = ("backbone", "input_size", "r", "batch_size", "seed")
+_MACHINE_KEYS = ("device", "num_workers", "progress")
+
+
+def train(config: TrainConfig, *, source: Sequence[dict[str, Any]] | None = None) -> RunSummary:
+    """Train (or resume training) a :class:`kdfvote.model.KDFNet`.
+
+    Args:
+        config: the hyperparameters.
+        source: item dicts to train on; None builds ``config.dataset``. Its attributes
+            ``keypoints_3d``, ``object_name`` / ``name`` and ``symmetry_perms`` go into the
+            checkpoint (and the last is used when ``config.symmetry_perms`` is None).
+
+    Returns:
+        A :class:`RunSummary`; ``history`` holds the logged metrics of this invocation.
+    """
+    t_start = time.perf_counter()
+    device = _resolve_device(config.device)
+    torch.manual_seed(config.seed)
+    np.random.seed(config.seed % 2**32)  # noqa: NPY002 - for third-party code only
+    random.seed(config.seed)
+    if device.type == "cuda":
+        torch.backends.cudnn.benchmark = not config.deterministic
+        torch.backends.cudnn.deterministic = config.deterministic
+
+    default_name = None
+    if source is None:
+        source = _make_source(config)
+        default_name = "swab" if config.dataset == "toy" else f"obj_{config.obj_id:06d}"
+    r = _kdf.radius_for_size(config.input_size, config.input_size) if config.r is None \
+        else float(config.r)
+    dataset = KDFTrainingSet(
+        source, input_size=config.input_size, r=r, augment=config.augment, seed=config.seed
+    )
+    n = len(dataset)
+    steps_per_epoch = n // config.batch_size
+    if steps_per_epoch < 1:
+        raise ValueError(f"dataset: {n} items are fewer than batch_size={config.batch_size}")
+    total_steps = config.max_steps if config.max_steps is not None \
+        else config.epochs * steps_per_epoch
+    k = int(np.shape(source[0]["keypoints_2d"])[0])
+    perms = _symmetry(
+        config.symmetry_perms if config.symmetry_perms is not None
+        else getattr(source, "symmetry_perms", None),
+        k,
+    )
+
+    # channels-last: oneDNN (CPU) and cuDNN (tensor cores) convolutions are faster in NHWC
+    pretrained = None if config.resume else config.pretrained  # resuming loads its own weights
+    model = KDFNet(k, config.backbone, pretrained, r=r).to(
+        device, memory_format=torch.channels_last
+    )
+    optimizer = torch.optim.AdamW(_param_groups(model, config.weight_decay), lr=config.lr)
+    scheduler = torch.optim.lr_scheduler.LambdaLR(
+        optimizer,
+        lambda s: lr_factor(s, total_steps, config.warmup_steps, config.min_lr_ratio),
+    )
+    use_amp = config.amp and device.type == "cuda"
+    scaler = torch.amp.GradScaler("cuda") if use_amp else None
+
+    os.makedirs(config.out_dir, exist_ok=True)
+    ckpt_path = os.path.join(config.out_dir, CHECKPOINT_NAME)
+    log_path = os.path.join(config.out_dir, LOG_NAME)
+    step = 0
+    if config.resume:
+        ckpt = load_checkpoint(config.resume, map_location="cpu")
+        old = ckpt.get("config") or {}
+        for key in _MODEL_KEYS:
+            if key in old and old[key] != getattr(config, key):
+                raise ValueError(
+                    f"resume: the checkpoint was trained with {key}={old[key]!r}, "
+                    f"the config has {getattr(config, key)!r}"
+                )
+        if ckpt["model_args"]["num_keypoints"] != k:
+            raise ValueError(f"resume: checkpoint has {ckpt['model_args']['num_keypoints']} "
+                             f"keypoints, the data {k}")
+        if ckpt.get("optimizer") is None or ckpt.get("scheduler") is None:
+            raise ValueError(f"resume: {config.resume} holds no optimizer / scheduler state; "
+                             "start a new run from its weights with pretrained instead")
+        model.load_state_dict(ckpt["model"])
+        optimizer.load_state_dict(ckpt["optimizer"])
+        scheduler.load_state_dict(ckpt["scheduler"])
+        if scaler is not None and ckpt.get("scaler"):
+            scaler.load_state_dict(ckpt["scaler"])
+        torch.set_rng_state(ckpt["rng"]["torch"])
+        step = int(ckpt["step"])
+        _trim_log(log_path, step)
+    else:
+        open(log_path, "w").close()
+    cfg_dict = config.to_dict()
+    with open(os.path.join(config.out_dir, "config.json"), "w") as f:
+        json.dump(cfg_dict, f, indent=2)
+
+    def save(at_step: int) -> None:
+        save_checkpoint(
+            ckpt_path, model, input_size=(config.input_size, config.input_size),
+            object_name=dataset.object_name or default_name, keypoints_3d=dataset.keypoints_3d,
+            symmetry_perms=perms, config=cfg_dict, optimizer=optimizer, scheduler=scheduler,
+            scaler=scaler, step=at_step, epoch=at_step // steps_per_epoch,
+        )
+
+    from tqdm.auto import tqdm
+
+    bar = tqdm(total=total_steps, initial=step, disable=not config.progress, desc="train",
+               dynamic_ncols=True)
+    history: list[dict[str, Any]] = []
+    last = {"loss": math.nan, "loss_kdf": math.nan, "loss_mask": math.nan}
+    window = {"loss": 0.0, "loss_kdf": 0.0, "loss_mask": 0.0}
+    win_steps, win_images, win_t0 = 0, 0, time.perf_counter()
+    images_done, saved_at = 0, step
+    model.train()
+    with open(log_path, "a") as log:
+        while step < total_steps:
+            epoch, start_batch = divmod(step, steps_per_epoch)
+            dataset.set_epoch(epoch)
+            gen = torch.Generator().manual_seed(config.seed * 1_000_003 + epoch)
+            loader = DataLoader(
+                dataset,
+                batch_sampler=_EpochBatches(n, config.batch_size, config.seed, epoch, start_batch),
+                num_workers=config.num_workers,
+                worker_init_fn=_worker_init if config.num_workers > 0 else None,
+                generator=gen,
+                pin_memory=device.type == "cuda",
+            )
+            for batch in loader:
+                image = batch["image"].to(device, non_blocking=True).contiguous(
+                    memory_format=torch.channels_last
+                )
+                target = batch["kdf"].to(device, non_blocking=True)
+                mask = batch["mask"].to(device, non_blocking=True)
+                with torch.autocast(device_type=device.type, dtype=torch.float16,
+                                    enabled=use_amp):
+                    out = model(image)
+                t_pred, logits = out["kdf"].float(), out["mask"].float()
+                if perms is not None:
+                    l_kdf = symmetric_kdf_loss(t_pred, target, perms, e=config.e,
+                                               max_distance=config.max_distance, r=r)
+                elif config.max_distance is not None:
+                    l_kdf = distance_limited_kdf_loss(t_pred, target, e=config.e,
+                                                      max_distance=config.max_distance, r=r)
+                else:
+                    l_kdf = kdf_loss(t_pred, target, e=config.e)
+                l_mask = mask_loss(logits, mask, dice_weight=config.dice_weight)
+                loss = l_kdf + config.mask_weight * l_mask
+
+                optimizer.zero_grad(set_to_none=True)
+                if scaler is not None:
+                    scaler.scale(loss).backward()
+                    if config.grad_clip is not None:
+                        scaler.unscale_(optimizer)
+                        torch.nn.utils.clip_grad_norm_(model.parameters(), config.grad_clip)
+                    scaler.step(optimizer)
+                    scaler.update()
+                else:
+                    loss.backward()
+                    if config.grad_clip is not None:
+                        torch.nn.utils.clip_grad_norm_(model.parameters(), config.grad_clip)
+                    optimizer.step()
+                lr = optimizer.param_groups[0]["lr"]
+                scheduler.step()
+                step += 1
+
+                bs = image.shape[0]
+                win_steps += 1
+                win_images += bs
+                images_done += bs
+                vals = {"loss": loss, "loss_kdf": l_kdf, "loss_mask": l_mask}
+                for key, v in vals.items():
+                    window[key] += float(v.detach())
+                last = {key: float(v.detach()) for key, v in vals.items()}
+                if step % config.log_every == 0 or step == total_steps:
+                    now = time.perf_counter()
+                    rec = {
+                        "step": step,
+                        "epoch": round(step / steps_per_epoch, 6),
+                        **{key: window[key] / win_steps for key in window},
+                        "lr": lr,
+                        "images_per_s": win_images / max(now - win_t0, 1e-9),
+                        "window": win_steps,
+                    }
+                    log.write(json.dumps(rec) + "\n")
+                    log.flush()
+                    history.append(rec)
+                    bar.set_postfix(loss=f"{rec['loss']:.4f}", lr=f"{lr:.2e}")
+                    window = dict.fromkeys(window, 0.0)
+                    win_steps, win_images, win_t0 = 0, 0, time.perf_counter()
+                bar.update(1)
+                if config.checkpoint_every and step % config.checkpoint_every == 0:
+                    save(step)
+                    saved_at = step
+                if step >= total_steps:
+                    break
+    bar.close()
+    if saved_at != step or not os.path.exists(ckpt_path):
+        save(step)
+    elapsed = time.perf_counter() - t_start
+    return RunSummary(
+        out_dir=config.out_dir,
+        checkpoint=ckpt_path,
+        log=log_path,
+        steps=step,
+        epoch=step / steps_per_epoch,
+        images_per_s=images_done / max(elapsed, 1e-9),
+        elapsed_s=elapsed,
+        device=str(device),
+        history=history,
+        **last,
+    )
+
+
+# --------------------------------------------------------------------------------------- CLI
+def _perms_arg(text: str) -> list[list[int]]:
+    """--symmetry: JSON ``[[0,1,2,3],[3,2,1,0]]`` or the path of a JSON file holding it."""
+    if os.path.exists(text):
+        with open(text) as f:
+            text = f.read()
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise argparse.ArgumentTypeError(f"not JSON: {e}") from None
+    if not (isinstance(value, list) and all(isinstance(row, list) for row in value)):
+        raise argparse.ArgumentTypeError("expected a list of permutations, e.g. [[0,1],[1,0]]")
+    return value
+
+
+_NONE = "none"  # an option explicitly set to None (argparse's None means "not given")
+
+
+def _optional_float(text: str) -> float | str:
+    return _NONE if text.lower() in ("none", "off", "0") else float(text)
+
+
+# (flag, TrainConfig field, argparse keywords)
+_ARGS: list[tuple[str, str, dict[str, Any]]] = [
+    ("--dataset", "dataset", {"choices": ["toy", "bop"], "help": "training data"}),
+    ("--n", "dataset_size", {"type": int, "help": "toy / synthetic images"}),
+    ("--data-root", "data_root", {"help": "BOP root folder (dataset bop)"}),
+    ("--obj-id", "obj_id", {"type": int, "help": "BOP object id (dataset bop)"}),
+    ("--fps-keypoints", "fps_keypoints",
+     {"type": int, "help": "dataset bop: FPS keypoints (K = this + the box centre)"}),
+    ("--out", "out_dir", {"help": "output folder"}),
+    ("--backbone", "backbone", {"choices": list(BACKBONES)}),
+    ("--pretrained", "pretrained", {"help": "local ResNet state dict or kdfvote checkpoint"}),
+    ("--input-size", "input_size", {"type": int, "help": "square crop side in pixels"}),
+    ("--r", "r", {"type": float, "help": "r of t = log(D/r); default sqrt(input size)"}),
+    ("--epochs", "epochs", {"type": int}),
+    ("--steps", "max_steps", {"type": int, "help": "total steps (overrides --epochs)"}),
+    ("--batch-size", "batch_size", {"type": int}),
+    ("--lr", "lr", {"type": float, "help": "peak AdamW learning rate"}),
+    ("--weight-decay", "weight_decay", {"type": float}),
+    ("--warmup", "warmup_steps", {"type": int, "help": "linear warm-up steps"}),
+    ("--min-lr-ratio", "min_lr_ratio", {"type": float}),
+    ("--grad-clip", "grad_clip", {"type": _optional_float, "help": "max grad norm, or none"}),
+    ("--e", "e", {"type": float, "help": "soft-L1 threshold (units of t)"}),
+    ("--max-distance", "max_distance",
+     {"type": _optional_float, "help": "train KDF within this many px of a keypoint; none: all"}),
+    ("--mask-weight", "mask_weight", {"type": float}),
+    ("--dice-weight", "dice_weight", {"type": float}),
+    ("--symmetry", "symmetry_perms",
+     {"type": _perms_arg, "help": "keypoint permutations as JSON (or a JSON file)"}),
+    ("--workers", "num_workers", {"type": int, "help": "DataLoader workers"}),
+    ("--log-every", "log_every", {"type": int}),
+    ("--checkpoint-every", "checkpoint_every", {"type": int}),
+    ("--resume", "resume", {"help": "checkpoint to resume (its settings are the defaults)"}),
+    ("--device", "device", {"help": "auto, cpu, cuda, cuda:N"}),
+    ("--seed", "seed", {"type": int}),
+]
+_FLAGS = [
+    ("--no-augment", "augment", False, "no random crops / photometric augmentation"),
+    ("--no-amp", "amp", False, "no mixed precision on CUDA"),
+    ("--deterministic", "deterministic", True, "deterministic cuDNN kernels on CUDA"),
+    ("--no-progress", "progress", False, "no progress bar"),
+]
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the ``kdfvote train`` options (one per :class:`TrainConfig` field) to ``parser``.
+
+    Every option defaults to None ("not given"), so :func:`config_from_args` can tell what was set:
+    unset options take the :class:`TrainConfig` default, or with ``--resume`` the checkpoint's.
+    """
+    defaults = TrainConfig()
+    for flag, name, kw in _ARGS:
+        kw = dict(kw)
+        default = getattr(defaults, name)
+        help_text = kw.pop("help", "")
+        kw["help"] = f"{help_text} (default: {default})".strip()
+        parser.add_argument(flag, dest=name, default=None, **kw)
+    for flag, name, value, help_text in _FLAGS:
+        parser.add_argument(flag, dest=name, action="store_const", const=value, default=None,
+                            help=help_text)
+
+
+def config_from_args(args: argparse.Namespace) -> TrainConfig:
+    """The :class:`TrainConfig` of parsed ``kdfvote train`` arguments.
+
+    With ``--resume`` the checkpoint's config is the base, so ``kdfvote train --resume ckpt``
+    continues the same run; options given on the command line override it. The settings of the
+    machine rather than the run (device, workers, progress bar) are not taken from the checkpoint.
+    """
+    base = TrainConfig().to_dict()
+    if getattr(args, "resume", None):
+        old = load_checkpoint(args.resume).get("config") or {}
+        base.update({k: v for k, v in old.items() if k in base and k not in _MACHINE_KEYS})
+    for name in base:
+        v = getattr(args, name, None)
+        if v is not None:
+            base[name] = None if v is _NONE else v
+    base["resume"] = getattr(args, "resume", None)
+    return TrainConfig.from_dict(base)
+
+
+def run(args: argparse.Namespace) -> int:
+    """``kdfvote train``: train from parsed arguments, print the run summary as JSON; exit code."""
+    config = config_from_args(args)
+    summary = train(config)
+    json.dump(summary.to_dict(), sys.stdout, indent=2)
+    sys.stdout.write("\n")
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m kdfvote.train ...`` (the same as ``kdfvote train ...``)."""
+    parser = argparse.ArgumentParser(prog="kdfvote train", description="Train a KDF network.")
+    add_arguments(parser)
+    return run(parser.parse_args(argv))
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
