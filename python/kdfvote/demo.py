@@ -56,19 +56,13 @@ def demo_object():
 def make_scene(seed: int = 0, *, sigma: float = 1.0, outliers: float = 0.1) -> Scene:
     """Render the demo object in a random pose and corrupt its ground-truth fields."""
     from .data.render import render
+    from .geometry import random_rotation
     from .kdf import field
     from .keypoints import pvnet_keypoints
 
     rng = np.random.default_rng(seed)
     mesh = demo_object()
-    q = rng.standard_normal(4)
-    q /= np.linalg.norm(q)
-    w, x, y, z = q
-    R = np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-    ])
+    R = random_rotation(rng)
     t = np.array([rng.uniform(-40, 40), rng.uniform(-30, 30), rng.uniform(450, 650)])
     out = render(mesh, (R, t), LMO_K, 640, 480, light=(0.3, -0.4, -1.0))
     kps3 = pvnet_keypoints(mesh.vertices)

@@ -22,6 +22,7 @@ import numpy as np
 __all__ = [
     "procrustes",
     "project",
+    "random_rotation",
     "refine_pnp_weighted",
     "reprojection_errors",
     "solve_pnp",
@@ -114,6 +115,19 @@ def _skew(v: np.ndarray) -> np.ndarray:
 
 # --------------------------------------------------------------------------------------------
 # projection
+
+
+def random_rotation(rng: np.random.Generator) -> np.ndarray:
+    """A (3, 3) rotation uniform on SO(3), from a uniform unit quaternion drawn from ``rng``."""
+    q = rng.standard_normal(4)
+    w, x, y, z = q / np.linalg.norm(q)
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
 
 
 def project(K, R, t, points) -> np.ndarray:

@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from .geometry import _array, _intrinsics, _points, _pose_stack
+from .geometry import _array, _intrinsics, _points, _pose_stack, _positive
 
 __all__ = [
     "LMO_SYMMETRIC_IDS",
@@ -554,16 +554,6 @@ def _errors(errors) -> np.ndarray:
     if np.any(e[np.isfinite(e)] < 0):
         raise ValueError("errors must be non-negative")
     return e
-
-
-def _positive(x: Any, name: str) -> float:
-    try:
-        v = float(x)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"{name} must be a positive number, got {x!r}") from exc
-    if not (math.isfinite(v) and v > 0):
-        raise ValueError(f"{name} must be a finite positive number, got {x!r}")
-    return v
 
 
 def _lt(err, limit: float):

@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from ..geometry import random_rotation
 from .mesh import Mesh
 from .render import project_points, render_batch
 
@@ -37,18 +38,6 @@ def _cv2():
 
 def _unit(v: np.ndarray) -> np.ndarray:
     return v / np.linalg.norm(v)
-
-
-def _random_rotation(rng: np.random.Generator) -> np.ndarray:
-    q = _unit(rng.standard_normal(4))
-    w, x, y, z = q
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ]
-    )
 
 
 def sample_pose(
@@ -316,7 +305,7 @@ class SynthDataset:
             # aim near the target's projection, so that it overlaps part of it
             off = rng.normal(0, 0.12, 2) * min(size)
             ray = np.linalg.solve(self.K, np.array([*(centre + off), 1.0]))
-            poses.append((_random_rotation(rng), ray * (zo / ray[2])))
+            poses.append((random_rotation(rng), ray * (zo / ray[2])))
             ids.append(1 + j)
             own = rng.random() < 0.6
             colors.append(None if own else tuple(float(c) for c in rng.uniform(0.1, 1.0, 3)))

@@ -17,6 +17,7 @@ from typing import Literal
 
 import numpy as np
 
+from ..geometry import random_rotation
 from .mesh import Mesh
 from .render import project_points, render_batch
 
@@ -98,20 +99,6 @@ def swab_mesh(segments: int = 24) -> Mesh:
     shade = 1 + np.where(is_tip, 0.07, 0.015) * rng.standard_normal(len(verts))
     col = np.clip(col * shade[:, None], 0, 1).astype(np.float32)
     return Mesh(verts, np.concatenate(faces), col)
-
-
-def random_rotation(rng: np.random.Generator) -> np.ndarray:
-    """A rotation uniform on SO(3) (from a uniform unit quaternion)."""
-    q = rng.standard_normal(4)
-    q /= np.linalg.norm(q)
-    w, x, y, z = q
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ]
-    )
 
 
 def occlude_at(mask: np.ndarray, points: np.ndarray, radius: float) -> np.ndarray:
