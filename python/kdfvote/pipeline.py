@@ -190,7 +190,12 @@ def run(args: argparse.Namespace) -> int:
         if bgr is None:
             raise SystemExit(f"{path}: cannot read image")
         rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
-        pose = est.estimate(rgb, K)
+        try:
+            pose = est.estimate(rgb, K)
+        except ValueError as e:  # no object found, too few keypoints: report, go on
+            results[path] = {"error": str(e)}
+            print(f"{path}: no pose ({e})")
+            continue
         results[path] = pose.to_dict()
         pic = viz.draw_box(rgb, K, pose.R, pose.t, viz.box_corners(est.keypoints_3d))
         pic = viz.draw_keypoints(pic, pose.keypoints_2d)
