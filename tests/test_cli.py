@@ -62,8 +62,8 @@ def test_predict_writes_poses(lmo_checkpoint, tmp_path):
     root = require_data("lmo")
     img = sorted((root / "test" / "000002" / "rgb").glob("*.png"))[0]
     out = tmp_path / "pred"
-    argv = ["predict", str(lmo_checkpoint), str(img), "--K", "572.4114,573.57043,325.2611,242.04899",
-            "--out", str(out)]
+    k = "572.4114,573.57043,325.2611,242.04899"
+    argv = ["predict", str(lmo_checkpoint), str(img), "--K", k, "--out", str(out)]
     assert main(argv) == 0
     poses = json.loads((out / "poses.json").read_text())
     (entry,) = poses.values()
