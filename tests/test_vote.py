@@ -139,6 +139,7 @@ class TestVoteExceptions:
             (dict(n_voters=2), ValueError, "n_voters"),
             (dict(n_voters=3.5), TypeError, "n_voters"),
             (dict(n_triplets=0), ValueError, "n_triplets"),
+            (dict(n_triplets=2**24 + 1), ValueError, "n_triplets"),
             (dict(threshold=0.0), ValueError, "threshold"),
             (dict(threshold=-1), ValueError, "threshold"),
             (dict(threshold=float("nan")), ValueError, "threshold"),

@@ -20,6 +20,9 @@ __all__ = ["VoteResult", "vote"]
 
 Backend = Literal["auto", "native", "torch", "reference"]
 
+#: Most triplets per keypoint (as in the core): 2**24 already need ~1 GB per keypoint.
+MAX_TRIPLETS = 1 << 24
+
 
 @dataclass(frozen=True)
 class VoteResult:
@@ -124,6 +127,8 @@ def prepare_inputs(
     """
     n_voters = _check_int("n_voters", n_voters, 3)
     n_triplets = _check_int("n_triplets", n_triplets, 1)
+    if n_triplets > MAX_TRIPLETS:
+        raise ValueError(f"n_triplets: expected an integer in [1, 2**24], got {n_triplets}")
     threshold = _check_positive("threshold", threshold)  # type: ignore[assignment]
     max_distance = _check_positive("max_distance", max_distance, allow_none=True)
     seed = _check_int("seed", seed, 0)

@@ -7,7 +7,7 @@
 
 use crate::error::VoteError;
 use crate::rng::{sample_without_replacement, Purpose, Stream};
-use crate::vote::{FieldShape, KeypointVote};
+use crate::vote::{FieldShape, KeypointVote, MAX_TRIPLETS};
 use crate::Point;
 use rayon::prelude::*;
 
@@ -58,10 +58,10 @@ pub fn direction_vote(
             got: params.n_voters.to_string(),
         });
     }
-    if params.n_hypotheses < 1 {
+    if params.n_hypotheses < 1 || params.n_hypotheses > MAX_TRIPLETS {
         return Err(VoteError::Parameter {
             arg: "n_hypotheses",
-            expected: "an integer >= 1",
+            expected: "an integer in [1, 2^24]",
             got: params.n_hypotheses.to_string(),
         });
     }

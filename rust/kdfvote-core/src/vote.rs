@@ -48,6 +48,10 @@ impl Default for VoteParams {
     }
 }
 
+/// Upper bound on `n_triplets` (and the direction vote's hypotheses): 2^24 triplets already need
+/// ~1 GB of hypotheses and scores per keypoint; beyond it an allocation failure would abort.
+pub const MAX_TRIPLETS: usize = 1 << 24;
+
 impl VoteParams {
     pub fn validate(&self) -> Result<(), VoteError> {
         if self.n_voters < 3 {
@@ -57,10 +61,10 @@ impl VoteParams {
                 got: self.n_voters.to_string(),
             });
         }
-        if self.n_triplets < 1 {
+        if self.n_triplets < 1 || self.n_triplets > MAX_TRIPLETS {
             return Err(VoteError::Parameter {
                 arg: "n_triplets",
-                expected: "an integer >= 1",
+                expected: "an integer in [1, 2^24]",
                 got: self.n_triplets.to_string(),
             });
         }
