@@ -38,7 +38,8 @@ def intersect(
     d_vec = c2 - c1
     d = np.sqrt(d_vec[..., 0] * d_vec[..., 0] + d_vec[..., 1] * d_vec[..., 1])
     valid = d >= COINCIDENT_EPS
-    with np.errstate(divide="ignore", invalid="ignore"):
+    # Coincident (d < eps) entries may divide by ~0 and overflow; they are masked to NaN below.
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         ux, uy = d_vec[..., 0] / d, d_vec[..., 1] / d
         a = (d * d + r1 * r1 - r2 * r2) / (2.0 * d)
         h2 = r1 * r1 - a * a
