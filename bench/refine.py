@@ -19,7 +19,9 @@ import numpy as np
 import kdfvote
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-from vote import RESULTS, write_atomic  # noqa: E402
+from vote import RESULTS  # noqa: E402
+
+from kdfvote._io import atomic_write  # noqa: E402
 
 from scenes import blob, corrupt, disc, exact_field, stick  # noqa: E402
 
@@ -68,7 +70,7 @@ def main(argv=None) -> int:
         rows.append(row)
         print(f"{name:<20} {row['voters']:>7} {row['median']:10.3f} {row['median_refined']:8.3f} "
               f"{row['p90']:8.3f} {row['p90_refined']:8.3f}")
-    write_atomic(RESULTS / "refine.json", json.dumps({"seeds": args.seeds, "rows": rows}, indent=2))
+    atomic_write(RESULTS / "refine.json", json.dumps({"seeds": args.seeds, "rows": rows}, indent=2))
     print(f"wrote {RESULTS / 'refine.json'}")
     return 0
 

@@ -23,32 +23,22 @@ import json
 import os
 import platform
 import statistics
-import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
 from kdfvote import _core
+from kdfvote._io import atomic_write
 from kdfvote.data.bop import BOPDataset
 from kdfvote.data.render import render, render_batch
 from kdfvote.data.synth import SynthDataset
-from kdfvote.data.toy import SwabDataset, random_rotation
+from kdfvote.data.toy import SwabDataset
+from kdfvote.geometry import random_rotation
+from kdfvote.viz import save_png
 
 REPO = Path(__file__).resolve().parents[1]
 RESULTS = REPO / "bench" / "results"
-
-
-def write_atomic(path: Path, data: str | bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data.encode() if isinstance(data, str) else data)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def timed(fn, repeats: int) -> tuple[float, float, float]:
@@ -67,15 +57,6 @@ def timed(fn, repeats: int) -> tuple[float, float, float]:
     return statistics.median(wall), min(wall), statistics.median(cpu)
 
 
-def write_png(path: Path, rgb: np.ndarray) -> None:
-    import cv2
-
-    ok, buf = cv2.imencode(".png", np.ascontiguousarray(rgb[..., ::-1]))
-    if not ok:
-        raise RuntimeError(f"cannot encode {path}")
-    write_atomic(path, buf.tobytes())
-
-
 def figures(bop: BOPDataset, out: Path) -> None:
     """docs/images: a toy sample (image, mask, occluded mask) and an LM-O frame with its masks."""
     import cv2
@@ -89,7 +70,7 @@ def figures(bop: BOPDataset, out: Path) -> None:
         sep = np.full((256, 4, 3), 90, np.uint8)
         rows.append(np.hstack([panels[0], sep, panels[1], sep, panels[2]]))
     grid = np.vstack([rows[0], np.full((4, rows[0].shape[1], 3), 90, np.uint8), rows[1]])
-    write_png(out / "toy_sample.png", grid)
+    save_png(out / "toy_sample.png", grid)
 
     scene_id, im_id = bop.frames[0]
     fr = bop.render_masks(scene_id, im_id, (640, 480))
@@ -112,7 +93,7 @@ def figures(bop: BOPDataset, out: Path) -> None:
         cv2.drawContours(over, cs, -1, c, 1, cv2.LINE_AA)
         x, y, w, h = (int(v) for v in bop._info[scene_id][im_id][k]["bbox_obj"])
         cv2.rectangle(over, (x, y), (x + w, y + h), (255, 255, 255), 1)
-    write_png(out / "lmo_masks.png", np.hstack([image.astype(np.uint8), over]))
+    save_png(out / "lmo_masks.png", np.hstack([image.astype(np.uint8), over]))
     print(f"wrote {out / 'toy_sample.png'} and {out / 'lmo_masks.png'}")
 
 
@@ -197,7 +178,7 @@ def main(argv=None) -> int:
         "largest_model": {"obj_id": big, "triangles": int(len(mesh.faces))},
         "results": rows,
     }
-    write_atomic(RESULTS / "render.json", json.dumps(out, indent=2) + "\n")
+    atomic_write(RESULTS / "render.json", json.dumps(out, indent=2) + "\n")
     print(f"wrote {RESULTS / 'render.json'}")
     return 0
 

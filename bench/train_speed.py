@@ -22,7 +22,6 @@ import json
 import os
 import platform
 import statistics
-import tempfile
 import time
 from pathlib import Path
 
@@ -30,18 +29,11 @@ import torch
 
 import kdfvote
 from kdfvote import kdf, losses
+from kdfvote._io import atomic_write
 from kdfvote.model import KDFNet
 from kdfvote.train import KDFTrainingSet
 
 RESULTS = Path(__file__).resolve().parent / "results"
-
-
-def write_atomic(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        f.write(text)
-    os.replace(tmp, path)
 
 
 def time_steps(step, warmup: int, steps: int, sync) -> float:
@@ -165,7 +157,7 @@ def main(argv=None) -> int:
         "warmup": args.warmup,
         "load_average": os.getloadavg() if hasattr(os, "getloadavg") else None,
     }
-    write_atomic(args.out, json.dumps({"meta": meta, "results": rows}, indent=2) + "\n")
+    atomic_write(args.out, json.dumps({"meta": meta, "results": rows}, indent=2) + "\n")
     print(f"wrote {args.out}")
     return 0
 

@@ -16,13 +16,13 @@ import os
 import platform
 import statistics
 import sys
-import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
 import kdfvote
+from kdfvote._io import atomic_write
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from scenes import blob, corrupt, exact_field  # noqa: E402
@@ -38,14 +38,6 @@ def timed(fn, repeats: int) -> float:
         fn()
         times.append(time.perf_counter() - t0)
     return statistics.median(times)
-
-
-def write_atomic(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        f.write(text)
-    os.replace(tmp, path)
 
 
 def main(argv=None) -> int:
@@ -110,7 +102,7 @@ def main(argv=None) -> int:
         "size": s,
         "n_voters": 4096,
     }
-    write_atomic(RESULTS / "vote.json", json.dumps({"meta": meta, "rows": rows}, indent=2))
+    atomic_write(RESULTS / "vote.json", json.dumps({"meta": meta, "rows": rows}, indent=2))
     try:
         import matplotlib
 

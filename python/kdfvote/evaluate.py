@@ -10,14 +10,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from . import metrics
+from ._io import atomic_write
 from .report import LMO_OBJECTS, build_report, to_markdown, write_report
 
 __all__ = ["evaluate", "evaluate_item"]
@@ -100,10 +99,7 @@ def run(args: argparse.Namespace) -> int:
     rep = build_report(records, objects=sorted(estimators))
     md, js = write_report(rep, args.out)
     out = Path(args.out).with_suffix(".records.json")
-    fd, tmp = tempfile.mkstemp(dir=out.parent, suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        json.dump(records, f)
-    os.replace(tmp, out)
+    atomic_write(out, json.dumps(records))
     print(to_markdown(rep))
     print(f"wrote {md}, {js}, {out}")
     return 0

@@ -10,13 +10,13 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import tempfile
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from ._io import atomic_write
 from .geometry import solve_pnp
 from .voting import vote
 
@@ -201,9 +201,6 @@ def run(args: argparse.Namespace) -> int:
         pic = viz.draw_keypoints(pic, pose.keypoints_2d)
         viz.save_png(out / (Path(path).stem + "_pose.png"), pic)
         print(f"{path}: t = {np.round(pose.t, 1).tolist()}")
-    fd, tmp = tempfile.mkstemp(dir=out, suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        json.dump(results, f, indent=2)
-    os.replace(tmp, out / "poses.json")
+    atomic_write(out / "poses.json", json.dumps(results, indent=2))
     print(f"wrote {out / 'poses.json'}")
     return 0

@@ -15,12 +15,13 @@ from __future__ import annotations
 import json
 import math
 import os
-import tempfile
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from ._io import atomic_write
 
 __all__ = ["LMO_OBJECTS", "build_report", "to_markdown", "write_report"]
 
@@ -189,22 +190,6 @@ def to_markdown(report: Mapping[str, Any], *, digits: int = 1) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _atomic_write(path: Path, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
-
-
 def write_report(report: Mapping[str, Any], path_stem: str | os.PathLike) -> tuple[Path, Path]:
     """Write ``<path_stem>.md`` and ``<path_stem>.json`` atomically (temp file + ``os.replace``).
 
@@ -221,6 +206,6 @@ def write_report(report: Mapping[str, Any], path_stem: str | os.PathLike) -> tup
     json_path = stem.with_name(stem.name + ".json")
     md = to_markdown(report)
     js = json.dumps(report, indent=2, allow_nan=False) + "\n"
-    _atomic_write(md_path, md)
-    _atomic_write(json_path, js)
+    atomic_write(md_path, md)
+    atomic_write(json_path, js)
     return md_path, json_path

@@ -7,10 +7,11 @@ OpenCV; :func:`save_png` writes atomically (temporary file, then rename).
 from __future__ import annotations
 
 import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
+
+from ._io import atomic_write
 
 __all__ = [
     "box_corners",
@@ -174,17 +175,7 @@ def save_png(path: str | os.PathLike, image: np.ndarray) -> Path:
     if img.dtype != np.uint8 or img.ndim not in (2, 3):
         raise ValueError(f"image: expected (H, W[, 3]) uint8, got {img.shape} {img.dtype}")
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     ok, buf = cv2.imencode(".png", img if img.ndim == 2 else cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
     if not ok:
         raise OSError(f"{path}: PNG encoding failed")
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(buf.tobytes())
-        os.chmod(tmp, 0o644)  # mkstemp makes it 0600; a picture is for others to read
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    return atomic_write(path, buf.tobytes())

@@ -250,11 +250,11 @@ def run(args) -> int:
     """Write ``NNNNNN.png`` (image | mask | mask + keypoint occlusions, keypoints marked in red
     on the image) and ``NNNNNN.json`` (K, R, t, keypoints) for the first ``--n`` items."""
     import json
-    import os
-    import tempfile
     from pathlib import Path
 
     import cv2
+
+    from .._io import atomic_write
 
     if args.seed is None:
         ds = SwabDataset.split(args.split, args.n, size=args.size)
@@ -262,12 +262,6 @@ def run(args) -> int:
         ds = SwabDataset(args.n, seed=args.seed, size=args.size)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-
-    def write(path: Path, data: bytes) -> None:
-        fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.replace(tmp, path)
 
     for it in ds:
         img = it["image"].copy()
@@ -281,9 +275,9 @@ def run(args) -> int:
         ok, buf = cv2.imencode(".png", panel[..., ::-1])
         if not ok:
             raise RuntimeError("cannot encode PNG")
-        write(out / f"{it['index']:06d}.png", buf.tobytes())
+        atomic_write(out / f"{it['index']:06d}.png", buf.tobytes())
         meta = {k: np.asarray(it[k]).tolist() for k in ("K", "R", "t", "keypoints_2d")}
         meta["keypoints_3d"] = ds.keypoints_3d.tolist()
-        write(out / f"{it['index']:06d}.json", json.dumps(meta, indent=1).encode())
+        atomic_write(out / f"{it['index']:06d}.json", json.dumps(meta, indent=1).encode())
     print(f"wrote {len(ds)} samples ({ds!r}) to {out}/")
     return 0
