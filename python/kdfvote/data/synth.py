@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from ..geometry import random_rotation
+from ._batched import BatchRenderedDataset
 from .mesh import Mesh
 from .render import project_points, render_batch
 
@@ -140,7 +141,7 @@ def _model_ids(source: Any) -> list[int]:
     return sorted(ids)
 
 
-class SynthDataset:
+class SynthDataset(BatchRenderedDataset):
     """Rendered training items for one BOP object.
 
     Args:
@@ -271,24 +272,6 @@ class SynthDataset:
         if isinstance(self.source, Mapping):
             return self.source[obj_id]
         return self.source.mesh(obj_id)
-
-    def __len__(self) -> int:
-        return self.n
-
-    def _index(self, i: int) -> int:
-        if isinstance(i, bool) or not isinstance(i, (int, np.integer)):
-            raise TypeError(f"index: expected an int, got {type(i).__name__}")
-        j = int(i) + self.n if i < 0 else int(i)
-        if not 0 <= j < self.n:
-            raise IndexError(f"index {i} out of range for {self.n} items")
-        return j
-
-    def __getitem__(self, i: int) -> dict:
-        return self.items([i])[0]
-
-    def __iter__(self):
-        for start in range(0, self.n, 16):
-            yield from self.items(range(start, min(start + 16, self.n)))
 
     def _scene(self, rng: np.random.Generator) -> dict:
         """Draw one scene: target pose, occluders, light."""

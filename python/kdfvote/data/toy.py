@@ -18,6 +18,7 @@ from typing import Literal
 import numpy as np
 
 from ..geometry import random_rotation
+from ._batched import BatchRenderedDataset
 from .mesh import Mesh
 from .render import project_points, render_batch
 
@@ -111,7 +112,7 @@ def occlude_at(mask: np.ndarray, points: np.ndarray, radius: float) -> np.ndarra
     return out
 
 
-class SwabDataset:
+class SwabDataset(BatchRenderedDataset):
     """Rendered swab sticks: fixed translation, uniform random rotations, black background.
 
     Args:
@@ -127,6 +128,8 @@ class SwabDataset:
     (x, y, w, h) of the mask (BOP's convention, w = x_max - x_min), ``index``. ``keypoints_3d``
     (4, 3) and ``mesh`` are attributes.
     """
+
+    iter_batch = 32
 
     def __init__(
         self,
@@ -168,27 +171,9 @@ class SwabDataset:
     def mesh(self) -> Mesh:
         return swab_mesh()
 
-    def __len__(self) -> int:
-        return self.n
-
     def rotation(self, i: int) -> np.ndarray:
         """Item ``i``'s rotation (uniform on SO(3)), without rendering."""
         return random_rotation(np.random.default_rng([self.seed, self._index(i)]))
-
-    def _index(self, i: int) -> int:
-        if isinstance(i, bool) or not isinstance(i, (int, np.integer)):
-            raise TypeError(f"index: expected an int, got {type(i).__name__}")
-        j = int(i) + self.n if i < 0 else int(i)
-        if not 0 <= j < self.n:
-            raise IndexError(f"index {i} out of range for {self.n} items")
-        return j
-
-    def __getitem__(self, i: int) -> dict:
-        return self.items([i])[0]
-
-    def __iter__(self):
-        for start in range(0, self.n, 32):
-            yield from self.items(range(start, min(start + 32, self.n)))
 
     def items(self, indices) -> list[dict]:
         """Several items rendered in one parallel call (same result as indexing one by one)."""
