@@ -62,6 +62,22 @@ class TestHypotheses:
         h = _core.hypotheses(pts, np.array([1.0, 2.0, 3.0]), np.array([[0, 1, 2]]))
         assert np.isnan(h[0]).all() and np.isfinite(h[1:]).all()
 
+    def test_accepts_array_likes_like_the_reference(self):
+        rng = np.random.default_rng(0)
+        pts, r, t = rng.random((6, 2)) * 10, rng.random(6) * 5, np.array([[0, 1, 2], [3, 4, 5]])
+        want = reference.hypotheses(pts, r, t)
+        for args in [
+            (pts.tolist(), r.tolist(), t.tolist()),
+            (pts.astype(np.float32), r.astype(np.float32), t.astype(np.int32)),
+            (np.asfortranarray(pts), r[::-1][::-1], t),
+            (np.hstack([pts, pts])[:, ::2], r, t),  # strided, not contiguous
+        ]:
+            got = _core.hypotheses(*args)
+            np.testing.assert_allclose(got, reference.hypotheses(*args), atol=1e-6)
+        np.testing.assert_allclose(_core.hypotheses(pts.tolist(), r, t), want, atol=1e-6)
+        assert _core.score(want.tolist(), pts.tolist(), r.tolist(), 0.4).tolist() == \
+            reference.score(want, pts, r, 0.4).tolist()
+
     def test_errors(self):
         pts = np.zeros((3, 2))
         with pytest.raises(IndexError, match="triplets"):

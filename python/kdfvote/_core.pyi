@@ -17,14 +17,14 @@ __all__ = [
 __version__: str
 
 def hypotheses(
-    points: npt.NDArray[np.float64],
-    radii: npt.NDArray[np.float64],
-    triplets: npt.NDArray[np.int64],
+    points: npt.ArrayLike,
+    radii: npt.ArrayLike,
+    triplets: npt.ArrayLike,
 ) -> npt.NDArray[np.float64]: ...
 def score(
-    hyps: npt.NDArray[np.float64],
-    points: npt.NDArray[np.float64],
-    radii: npt.NDArray[np.float64],
+    hyps: npt.ArrayLike,
+    points: npt.ArrayLike,
+    radii: npt.ArrayLike,
     threshold: float,
     *,
     num_threads: int | None = None,

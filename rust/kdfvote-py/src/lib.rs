@@ -8,46 +8,45 @@ mod render;
 use errors::{run_detached, CoreError};
 use kdfvote_core::{FieldShape, Point, VoteParams};
 use numpy::{
-    IntoPyArray, PyArray1, PyArray2, PyArray3, PyArray4, PyArrayMethods, PyReadonlyArray1,
-    PyReadonlyArray2, PyReadonlyArray3, PyReadonlyArray4, PyUntypedArrayMethods,
+    AllowTypeChange, IntoPyArray, PyArray1, PyArray2, PyArray3, PyArray4, PyArrayLike1,
+    PyArrayLike2, PyArrayMethods, PyReadonlyArray3, PyReadonlyArray4, PyUntypedArrayMethods,
 };
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 
-fn points_from(arr: &PyReadonlyArray2<'_, f64>, arg: &str) -> PyResult<Vec<Point>> {
-    let s = arr.shape();
-    if s[1] != 2 {
+/// (N, 2) rows of any array-like (lists, other dtypes, any strides) as points.
+fn points_from(arr: &PyArrayLike2<'_, f64, AllowTypeChange>, arg: &str) -> PyResult<Vec<Point>> {
+    let a = arr.as_array();
+    if a.ncols() != 2 {
         return Err(PyValueError::new_err(format!(
             "{arg}: expected shape (P, 2), got ({}, {})",
-            s[0], s[1]
+            a.nrows(),
+            a.ncols()
         )));
     }
-    let flat = arr.as_slice()?;
-    Ok(flat.chunks_exact(2).map(|c| [c[0], c[1]]).collect())
+    Ok(a.rows().into_iter().map(|r| [r[0], r[1]]).collect())
 }
 
 /// Three hypotheses per triplet: (P, 2) points, (P,) radii, (N, 3) triplets -> (3N, 2).
+/// Like `kdfvote.reference.hypotheses`, any array-like of numbers is accepted.
 #[pyfunction]
 fn hypotheses<'py>(
     py: Python<'py>,
-    points: PyReadonlyArray2<'py, f64>,
-    radii: PyReadonlyArray1<'py, f64>,
-    triplets: PyReadonlyArray2<'py, i64>,
+    points: PyArrayLike2<'py, f64, AllowTypeChange>,
+    radii: PyArrayLike1<'py, f64, AllowTypeChange>,
+    triplets: PyArrayLike2<'py, i64, AllowTypeChange>,
 ) -> PyResult<Bound<'py, PyArray2<f64>>> {
     let pts = points_from(&points, "points")?;
-    let r = radii.as_slice()?.to_vec();
-    let ts = triplets.shape();
-    if ts[1] != 3 {
+    let r = radii.as_array().to_vec();
+    let t = triplets.as_array();
+    if t.ncols() != 3 {
         return Err(PyValueError::new_err(format!(
             "triplets: expected shape (N, 3), got ({}, {})",
-            ts[0], ts[1]
+            t.nrows(),
+            t.ncols()
         )));
     }
-    let t: Vec<[i64; 3]> = triplets
-        .as_slice()?
-        .chunks_exact(3)
-        .map(|c| [c[0], c[1], c[2]])
-        .collect();
+    let t: Vec<[i64; 3]> = t.rows().into_iter().map(|r| [r[0], r[1], r[2]]).collect();
     let hyps = py
         .detach(|| kdfvote_core::hypotheses::hypotheses(&pts, &r, &t))
         .map_err(CoreError)?;
@@ -61,15 +60,15 @@ fn hypotheses<'py>(
 #[pyo3(signature = (hyps, points, radii, threshold, *, num_threads=None))]
 fn score<'py>(
     py: Python<'py>,
-    hyps: PyReadonlyArray2<'py, f64>,
-    points: PyReadonlyArray2<'py, f64>,
-    radii: PyReadonlyArray1<'py, f64>,
+    hyps: PyArrayLike2<'py, f64, AllowTypeChange>,
+    points: PyArrayLike2<'py, f64, AllowTypeChange>,
+    radii: PyArrayLike1<'py, f64, AllowTypeChange>,
     threshold: f64,
     num_threads: Option<usize>,
 ) -> PyResult<Bound<'py, PyArray1<i64>>> {
     let h = points_from(&hyps, "hyps")?;
     let pts = points_from(&points, "points")?;
-    let r = radii.as_slice()?.to_vec();
+    let r = radii.as_array().to_vec();
     let out = run_detached(py, num_threads, || {
         kdfvote_core::score::score(&h, &pts, &r, threshold)
     })?;
