@@ -10,19 +10,7 @@ from conftest import require
 cv2 = require("cv2")
 
 from kdfvote.data.augment import augment, bbox_from_mask, crop_around, photometric  # noqa: E402
-
-
-def _rot(rng):
-    q = rng.standard_normal(4)
-    q /= np.linalg.norm(q)
-    w, x, y, z = q
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ]
-    )
+from kdfvote.geometry import random_rotation  # noqa: E402
 
 
 def _project(K, R, t, X):
@@ -33,7 +21,7 @@ def _project(K, R, t, X):
 def _item(seed=0, h=480, w=640):
     rng = np.random.default_rng(seed)
     K = np.array([[572.4, 0, 325.3], [0, 573.6, 242.0], [0, 0, 1]])
-    R = _rot(rng)
+    R = random_rotation(rng)
     t = np.array([30.0, -20.0, 800.0])
     X = rng.uniform(-50, 50, size=(8, 3))
     kp = _project(K, R, t, X)

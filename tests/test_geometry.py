@@ -11,6 +11,7 @@ import pytest
 from kdfvote.geometry import (
     procrustes,
     project,
+    random_rotation,
     refine_pnp_weighted,
     reprojection_errors,
     solve_pnp,
@@ -27,19 +28,6 @@ K_LMO = np.array([[572.4114, 0.0, 325.2611], [0.0, 573.57043, 242.04899], [0.0, 
 
 def _rot(rvec) -> np.ndarray:
     return cv2.Rodrigues(np.asarray(rvec, dtype=np.float64))[0]
-
-
-def _random_rotation(rng) -> np.ndarray:
-    q = rng.normal(size=4)
-    q /= np.linalg.norm(q)
-    w, x, y, z = q
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ]
-    )
 
 
 def _rot_err_deg(Ra, Rb) -> float:
@@ -363,7 +351,7 @@ class TestProcrustes:
         rng = np.random.default_rng(0)
         for _ in range(20):
             src = rng.normal(size=(rng.integers(3, 20), 3))
-            R, t = _random_rotation(rng), rng.normal(size=3) * 10
+            R, t = random_rotation(rng), rng.normal(size=3) * 10
             Rf, tf = procrustes(src, src @ R.T + t)
             np.testing.assert_allclose(Rf, R, atol=1e-9)
             np.testing.assert_allclose(tf, t, atol=1e-8)
@@ -371,7 +359,7 @@ class TestProcrustes:
     def test_noisy(self):
         rng = np.random.default_rng(1)
         src = rng.normal(size=(50, 3))
-        R, t = _random_rotation(rng), rng.normal(size=3)
+        R, t = random_rotation(rng), rng.normal(size=3)
         Rf, tf = procrustes(src, src @ R.T + t + rng.normal(size=(50, 3)) * 0.01)
         assert _rot_err_deg(Rf, R) < 1.0 and np.linalg.norm(tf - t) < 0.01
 
@@ -387,14 +375,14 @@ class TestProcrustes:
         assert np.linalg.det(Rf) == pytest.approx(1.0) and np.allclose(Rf @ Rf.T, np.eye(3))
         cost = np.sum((src @ Rf.T + tf - mirrored) ** 2)
         for _ in range(200):
-            Rr = _random_rotation(rng)
+            Rr = random_rotation(rng)
             tr = mirrored.mean(0) - Rr @ src.mean(0)
             assert cost <= np.sum((src @ Rr.T + tr - mirrored) ** 2) + 1e-9
 
     def test_planar_points_with_reflected_svd(self):
         rng = np.random.default_rng(3)
         src = np.c_[rng.normal(size=(6, 2)), np.zeros(6)]
-        R, t = _random_rotation(rng), rng.normal(size=3)
+        R, t = random_rotation(rng), rng.normal(size=3)
         Rf, tf = procrustes(src, src @ R.T + t)
         np.testing.assert_allclose(Rf, R, atol=1e-9)
         assert np.linalg.det(Rf) == pytest.approx(1.0)
@@ -423,7 +411,7 @@ class TestStereoPose:
         rng = np.random.default_rng(0)
         fx, fy, cx, cy, b = 675.6, 675.6, 632.1, 338.3, 0.12
         model = rng.normal(size=(6, 3)) * 0.05
-        R, t = _random_rotation(rng), np.array([0.05, -0.02, 0.7])
+        R, t = random_rotation(rng), np.array([0.05, -0.02, 0.7])
         cam = model @ R.T + t
         ul = fx * cam[:, 0] / cam[:, 2] + cx
         ur = fx * (cam[:, 0] - b) / cam[:, 2] + cx

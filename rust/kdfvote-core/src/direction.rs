@@ -7,7 +7,7 @@
 
 use crate::error::VoteError;
 use crate::rng::{sample_without_replacement, Purpose, Stream};
-use crate::vote::{FieldShape, KeypointVote, MAX_TRIPLETS};
+use crate::vote::{first_invalid, object_pixels, FieldShape, KeypointVote, MAX_TRIPLETS};
 use crate::Point;
 use rayon::prelude::*;
 
@@ -90,22 +90,14 @@ pub fn direction_vote(
             got: mask.len().to_string(),
         });
     }
-    if let Some(i) = directions.iter().position(|v| !v.is_finite()) {
+    if let Some(i) = first_invalid(directions, f32::is_finite) {
         return Err(VoteError::Parameter {
             arg: "directions",
             expected: "finite values",
             got: format!("{} at flat index {i}", directions[i]),
         });
     }
-    let object: Vec<Vec<u32>> = (0..shape.batch)
-        .map(|b| {
-            let m = &mask[b * hw..(b + 1) * hw];
-            (0..hw as u32).filter(|&i| m[i as usize] != 0).collect()
-        })
-        .collect();
-    if let Some(b) = object.iter().position(|p| p.is_empty()) {
-        return Err(VoteError::EmptyMask { batch_index: b });
-    }
+    let object = object_pixels(mask, shape)?;
     Ok((0..shape.batch * shape.keypoints)
         .into_par_iter()
         .map(|task| {

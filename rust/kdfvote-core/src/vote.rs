@@ -19,7 +19,7 @@ pub struct FieldShape {
 }
 
 impl FieldShape {
-    fn pixels(&self) -> usize {
+    pub(crate) fn pixels(&self) -> usize {
         self.height * self.width
     }
 }
@@ -121,16 +121,7 @@ pub fn vote(
         });
     }
     check_distances(kdf, shape)?;
-    let object_pixels: Vec<Vec<u32>> = (0..shape.batch)
-        .into_par_iter()
-        .map(|b| {
-            let m = &mask[b * hw..(b + 1) * hw];
-            (0..hw as u32).filter(|&i| m[i as usize] != 0).collect()
-        })
-        .collect();
-    if let Some(b) = object_pixels.iter().position(|p| p.is_empty()) {
-        return Err(VoteError::EmptyMask { batch_index: b });
-    }
+    let object_pixels = object_pixels(mask, shape)?;
     Ok((0..shape.batch * shape.keypoints)
         .into_par_iter()
         .map(|task| {
@@ -141,22 +132,42 @@ pub fn vote(
         .collect())
 }
 
-/// The first NaN, infinite or negative distance is an error naming its (b, k, y, x).
-fn check_distances(kdf: &[f32], shape: FieldShape) -> Result<(), VoteError> {
-    // Plain scans over large chunks: a per-element parallel search is many times slower.
+/// Index of the first value failing `valid`, scanned in parallel over large chunks (a
+/// per-element parallel search is many times slower).
+pub(crate) fn first_invalid(values: &[f32], valid: impl Fn(f32) -> bool + Sync) -> Option<usize> {
     const CHUNK: usize = 1 << 16;
-    let bad = kdf
+    values
         .par_chunks(CHUNK)
         .enumerate()
         .filter_map(|(c, chunk)| {
-            let valid = |v: &f32| v.is_finite() && *v >= 0.0;
-            if chunk.iter().all(valid) {
+            if chunk.iter().all(|&v| valid(v)) {
                 return None;
             }
-            chunk.iter().position(|v| !valid(v)).map(|i| c * CHUNK + i)
+            chunk.iter().position(|&v| !valid(v)).map(|i| c * CHUNK + i)
         })
-        .min();
-    match bad {
+        .min()
+}
+
+/// The object pixels (row-major indices, ascending) of each of the batch's masks; an empty mask
+/// is an error naming its batch index.
+pub(crate) fn object_pixels(mask: &[u8], shape: FieldShape) -> Result<Vec<Vec<u32>>, VoteError> {
+    let hw = shape.pixels();
+    let pixels: Vec<Vec<u32>> = (0..shape.batch)
+        .into_par_iter()
+        .map(|b| {
+            let m = &mask[b * hw..(b + 1) * hw];
+            (0..hw as u32).filter(|&i| m[i as usize] != 0).collect()
+        })
+        .collect();
+    match pixels.iter().position(|p| p.is_empty()) {
+        Some(b) => Err(VoteError::EmptyMask { batch_index: b }),
+        None => Ok(pixels),
+    }
+}
+
+/// The first NaN, infinite or negative distance is an error naming its (b, k, y, x).
+fn check_distances(kdf: &[f32], shape: FieldShape) -> Result<(), VoteError> {
+    match first_invalid(kdf, |v| v.is_finite() && v >= 0.0) {
         None => Ok(()),
         Some(i) => {
             let hw = shape.pixels();
