@@ -53,13 +53,15 @@ def val_accuracy(est, n: int) -> dict:
     }
 
 
-def log_facts(path: Path | None) -> dict:
+def log_facts(path: Path | None, batch_size: int) -> dict:
+    """Steps, final losses and the training time the JSONL log records (each row covers
+    ``window`` steps of ``batch_size`` images at ``images_per_s``)."""
     if path is None or not path.exists():
         return {}
     rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
     if not rows:
         return {}
-    secs = sum(r["window"] * 8 / max(r["images_per_s"], 1e-9) for r in rows)  # batch 8
+    secs = sum(r["window"] * batch_size / max(r["images_per_s"], 1e-9) for r in rows)
     return {
         "steps": rows[-1]["step"],
         "final_loss": rows[-1]["loss"],
@@ -99,7 +101,7 @@ def main(argv=None) -> int:
         shipped = val_accuracy(PoseEstimator(load_model(probe)), args.n)
     print(f"shipped (int8/float16) weights on val: {shipped}")
     meta["trained"] = {
-        **log_facts(args.log),
+        **log_facts(args.log, int((meta.get("config") or {}).get("batch_size", 8))),
         "command": (meta.get("command") or []),
         "config": meta.get("config"),
         "val": shipped,
