@@ -73,25 +73,56 @@ def test_eval_writes_the_report(lmo_checkpoint, tmp_path, capsys):
     recs = json.loads(stem.with_suffix(".records.json").read_text())
     assert len(recs) == 2 and all(r["obj_id"] == 1 for r in recs)
     assert "ape" in stem.with_suffix(".md").read_text()
-    assert rep  # an untrained network: the numbers are not the point, the plumbing is
+    # An untrained network: its accuracy is not the point; the report must count its records.
+    (row,) = rep["rows"]
+    assert (row["obj_id"], row["name"], row["n"]) == (1, "ape", 2)
+    for m in ("add_s", "proj"):
+        correct = sum(bool(r[m]) for r in recs)
+        assert (row[f"{m}_correct"], row[f"{m}_n"], row[m]) == (correct, 2, 50.0 * correct)
+        assert rep["average"][m] == row[m]
+    assert rep["average"]["n"] == 2 and "network fields" in rep["title"]
     assert "ape" in capsys.readouterr().out
 
 
-def test_predict_writes_poses(lmo_checkpoint, tmp_path):
+def test_predict_writes_poses(lmo_checkpoint, tmp_path, monkeypatch):
+    from kdfvote.model import Prediction
+    from kdfvote.pipeline import PoseEstimator
+
     root = require_data("lmo")
     img = sorted((root / "test" / "000002" / "rgb").glob("*.png"))[0]
+    gt = json.loads((root / "test" / "000002" / "scene_gt.json").read_text())
+    (inst,) = [g for g in gt[str(int(img.stem))] if g["obj_id"] == 1]
+    R_gt = np.reshape(inst["cam_R_m2c"], (3, 3))
+    t_gt = np.asarray(inst["cam_t_m2c"], float)
+
+    def gt_fields(self, image, K, *, roi=None):
+        # The untrained network's fields replaced by the exact ones of the annotated pose, in
+        # the view the estimator prepared: the vote, PnP and the writing run for real.
+        item = self._prepare(image, K, roi)
+        h, w = item["image"].shape[:2]
+        cam = item["K"] @ (self.keypoints_3d @ R_gt.T + t_gt).T
+        kp = (cam[:2] / cam[2]).T
+        ys, xs = np.mgrid[0:h, 0:w]
+        dist = np.hypot(xs[None] - kp[:, :1, None], ys[None] - kp[:, 1:, None])
+        mask = np.ones((1, h, w), np.float32)
+        return Prediction(dist[None].astype(np.float32), mask, None), item
+
+    monkeypatch.setattr(PoseEstimator, "predict", gt_fields)
     out = tmp_path / "pred"
+    missing = tmp_path / "missing.png"
     k = "572.4114,573.57043,325.2611,242.04899"
-    argv = ["predict", str(lmo_checkpoint), str(img), "--K", k, "--out", str(out)]
-    rc = main(argv)
+    argv = ["predict", str(lmo_checkpoint), str(img), str(missing), "--K", k, "--out", str(out)]
+    assert main(argv) == 1  # one image failed; the other's pose is still written
     poses = json.loads((out / "poses.json").read_text())
-    (entry,) = poses.values()
-    # An untrained network may find no object; either way the run reports per image, and a
-    # failed image makes the exit status 1.
-    assert rc == (1 if "error" in entry else 0)
-    assert "error" in entry or np.asarray(entry["R"]).shape == (3, 3)
-    if "error" not in entry:
-        assert cv2.imread(str(out / f"{img.stem}_pose.png")) is not None
+    assert set(poses) == {str(img), str(missing)}
+    assert "cannot read image" in poses[str(missing)]["error"]
+    entry = poses[str(img)]
+    assert "error" not in entry and entry["solver"] == "pnp"
+    np.testing.assert_allclose(entry["R"], R_gt, atol=1e-3)
+    np.testing.assert_allclose(entry["t"], t_gt, atol=0.5)  # mm
+    assert entry["roi"] is None and entry["time"] > 0 and 0 < entry["score"] <= 1
+    assert cv2.imread(str(out / f"{img.stem}_pose.png")) is not None
+    assert main(["predict", str(lmo_checkpoint), str(img), "--K", k, "--out", str(out)]) == 0
 
 
 def _lmo_image(root, k=0):

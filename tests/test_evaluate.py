@@ -220,15 +220,20 @@ class TestEvaluate:
         good, far = _Oracle(ds), _Oracle(ds, shift=50.0)
         _prime(good, ds, 4)
         far.poses = good.poses
-        recs = evaluate({1: good, 5: good}, ds, limit=2, progress=False)
-        assert len(recs) == 4 and all(r["add_s"] and r["proj"] for r in recs)
-        assert {r["obj_id"] for r in recs} == {1, 5}
-        recs = evaluate({1: far, 5: far}, ds, limit=2, progress=False)
-        assert not any(r["add_s"] for r in recs)  # 50 mm is beyond 10 % of ape's and can's size
-        recs = evaluate({1: _Failing()}, ds, limit=1, progress=False)
-        assert recs[0]["add_s"] is False and "empty mask" in recs[0]["error"]
-        rep = build_report(recs, objects=[1])
-        assert rep is not None
+        right = evaluate({1: good, 5: good}, ds, limit=2, progress=False)
+        assert len(right) == 4 and all(r["add_s"] and r["proj"] for r in right)
+        assert {r["obj_id"] for r in right} == {1, 5}
+        wrong = evaluate({1: far, 5: far}, ds, limit=2, progress=False)
+        assert not any(r["add_s"] for r in wrong)  # 50 mm is beyond 10 % of ape's and can's size
+        failed = evaluate({1: _Failing()}, ds, limit=1, progress=False)
+        assert failed[0]["add_s"] is False and "empty mask" in failed[0]["error"]
+        # The report counts a failure as a wrong estimate: ape has 2 right, 2 wrong and 1 failed.
+        rep = build_report(right + wrong + failed, objects=[1, 5])
+        ape, can = rep["rows"]
+        assert (ape["obj_id"], ape["name"], ape["n"]) == (1, "ape", 5)
+        assert (ape["add_s_correct"], ape["add_s_n"], ape["add_s"]) == (2, 5, 40.0)
+        assert (can["obj_id"], can["n"], can["add_s_correct"], can["add_s"]) == (5, 4, 2, 50.0)
+        assert rep["average"]["n"] == 9 and rep["average"]["add_s"] == 45.0
 
     def test_gt_fields_give_the_gt_pose_on_real_frames(self):
         root = require_data("lmo")
