@@ -73,7 +73,8 @@ def write_bop_csv(path: str | os.PathLike, estimates: Iterable[Mapping[str, Any]
         ValueError: an estimate lacks a key or has a non-finite value, or two estimates of one
             image have different times (bop_toolkit's ``check_bop_results`` would reject it).
     """
-    lines, times = [BOP_CSV_HEADER], {}
+    lines = [BOP_CSV_HEADER]
+    times: dict[tuple[int, int], float] = {}
     for i, est in enumerate(estimates):
         lines.append(_csv_line(est, i))
         key = (int(est["scene_id"]), int(est["im_id"]))

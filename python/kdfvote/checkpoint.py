@@ -32,7 +32,7 @@ import os
 import platform
 import sys
 import tempfile
-from typing import Any
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 import torch
@@ -48,6 +48,30 @@ __all__ = [
 
 FORMAT = "kdfvote-checkpoint"
 FORMAT_VERSION = 1
+
+
+@runtime_checkable
+class SavableNet(Protocol):
+    """What checkpoints and weights files record of a network besides its tensors (a
+    :class:`kdfvote.model.KDFNet` has them)."""
+
+    num_keypoints: int
+    backbone_name: str
+    r: float
+
+    def state_dict(self) -> dict[str, Any]: ...
+
+
+def savable(model: torch.nn.Module) -> SavableNet:
+    """``model`` (unwrapped from DistributedDataParallel / DataParallel) as a network whose
+    checkpoint can be written; TypeError if it lacks ``num_keypoints``, ``backbone_name`` or
+    ``r``."""
+    net = getattr(model, "module", model)
+    if not isinstance(net, SavableNet):
+        raise TypeError(
+            f"model: expected a KDFNet (num_keypoints, backbone_name, r), got {type(net).__name__}"
+        )
+    return net
 
 
 def is_checkpoint(obj: Any) -> bool:
@@ -148,22 +172,22 @@ def save_checkpoint(
     path = os.fspath(path)
     folder = os.path.dirname(os.path.abspath(path))
     os.makedirs(folder, exist_ok=True)
-    model = getattr(model, "module", model)
+    net = savable(model)
     rng: dict[str, Any] = {"torch": torch.get_rng_state()}
     if torch.cuda.is_available() and torch.cuda.is_initialized():
         rng["cuda"] = torch.cuda.get_rng_state_all()
-    weights = {k: v.detach().cpu() for k, v in model.state_dict().items()}
+    weights = {k: v.detach().cpu() for k, v in net.state_dict().items()}
     ckpt = {
         "format": FORMAT,
         "format_version": FORMAT_VERSION,
         "model": weights,
         "weights_sha256": weights_digest(weights),
         "model_args": {
-            "num_keypoints": model.num_keypoints,
-            "backbone": model.backbone_name,
-            "field": getattr(model, "field", "distance"),
+            "num_keypoints": net.num_keypoints,
+            "backbone": net.backbone_name,
+            "field": getattr(net, "field", "distance"),
         },
-        "r": float(model.r),
+        "r": float(net.r),
         "input_size": None if input_size is None else [int(s) for s in input_size],
         "object": {
             "name": object_name,

@@ -66,10 +66,12 @@ def field(keypoints: Any, height: int, width: int) -> Any:
         dx = xs.view(1, width) - kp[..., 0, None, None]  # (..., K, 1, W)
         dy = ys.view(height, 1) - kp[..., 1, None, None]  # (..., K, H, 1)
         return torch.sqrt(dx * dx + dy * dy)
-    kp = np.asarray(keypoints, dtype=np.float64)
-    ys = np.arange(height, dtype=np.float64).reshape(height, 1)
-    xs = np.arange(width, dtype=np.float64).reshape(1, width)
-    return np.hypot(xs - kp[..., 0, None, None], ys - kp[..., 1, None, None]).astype(np.float32)
+    pts = np.asarray(keypoints, dtype=np.float64)
+    rows = np.arange(height, dtype=np.float64).reshape(height, 1)
+    cols = np.arange(width, dtype=np.float64).reshape(1, width)
+    return np.hypot(cols - pts[..., 0, None, None], rows - pts[..., 1, None, None]).astype(
+        np.float32
+    )
 
 
 def encode(distance: Any, r: float = DEFAULT_R, *, min_distance: float = MIN_DISTANCE) -> Any:

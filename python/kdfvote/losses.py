@@ -257,7 +257,7 @@ def symmetric_kdf_loss(
     per_perm = []
     for s in p:
         t_s = target[:, s]
-        w_s = weight[:, s] if permute_weight else weight
+        w_s = weight[:, s] if permute_weight and weight is not None else weight
         if max_distance is not None:
             w_s = _limit_weight(t_s, max_distance, r, w_s)
         per_perm.append(_weighted_mean(soft_l1(pred - t_s, e), w_s, dims=(1, 2, 3)))

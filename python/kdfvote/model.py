@@ -28,7 +28,7 @@ local file only (a torchvision-style ResNet state dict or a kdfvote checkpoint),
 from __future__ import annotations
 
 import os
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import torch
 import torch.nn.functional as F
@@ -36,6 +36,9 @@ from torch import nn
 
 from . import kdf as _kdf
 from ._images import images_nchw
+
+if TYPE_CHECKING:
+    from torchvision.models import ResNet
 
 __all__ = [
     "BACKBONES",
@@ -96,7 +99,7 @@ class _Up(nn.Module):
         return self.conv(torch.cat([self.up(x), skip], dim=1))
 
 
-def _build_resnet(name: str) -> nn.Module:
+def _build_resnet(name: str) -> ResNet:
     import torchvision
 
     if name not in BACKBONES:
@@ -123,6 +126,9 @@ class KDFNet(nn.Module):
     "mask": (N, 1, H, W) logits}`` (a direction model: ``{"direction": (N, 2K, H, W), "mask"}``,
     channels 2k and 2k+1 the x and y of keypoint k).
     """
+
+    mean: torch.Tensor  # buffers (registered in __init__)
+    std: torch.Tensor
 
     def __init__(
         self,
@@ -264,12 +270,12 @@ class KDFNet(nn.Module):
             sd = {k: v for k, v in obj["model"].items() if k in own and own[k].shape == v.shape}
             self.load_state_dict(sd, strict=False)
             return sorted(sd)
-        sd = obj.get("state_dict", obj) if isinstance(obj, dict) else None
-        if not isinstance(sd, dict):
+        found = obj.get("state_dict", obj) if isinstance(obj, dict) else None
+        if not isinstance(found, dict):
             raise ValueError(f"pretrained: {path} is neither a kdfvote checkpoint nor a state dict")
-        sd = {k.removeprefix("module."): v for k, v in sd.items() if not k.startswith("fc.")}
-        self.encoder.load_state_dict(sd, strict=True)
-        return sorted(f"encoder.{k}" for k in sd)
+        enc = {k.removeprefix("module."): v for k, v in found.items() if not k.startswith("fc.")}
+        self.encoder.load_state_dict(enc, strict=True)
+        return sorted(f"encoder.{k}" for k in enc)
 
     @classmethod
     def from_checkpoint(cls, path: str | os.PathLike, map_location: Any = "cpu") -> KDFNet:
@@ -369,7 +375,10 @@ def _cpu_bf16_native() -> bool:
 
 def _last_channels(layer: nn.Sequential) -> int:
     block = layer[-1]
-    return (block.conv3 if hasattr(block, "conv3") else block.conv2).out_channels
+    conv = block.conv3 if hasattr(block, "conv3") else block.conv2  # Bottleneck / BasicBlock
+    if not isinstance(conv, nn.Conv2d):
+        raise TypeError(f"expected a ResNet block ending in a Conv2d, got {type(conv).__name__}")
+    return conv.out_channels
 
 
 def _images_to_tensor(images: Any) -> torch.Tensor:

@@ -25,6 +25,7 @@ import numpy as np
 import torch
 
 from ._io import atomic_write
+from .checkpoint import savable
 
 __all__ = [
     "PRETRAINED",
@@ -102,21 +103,22 @@ def save_weights(
         int8: store the tensors of more than ``INT8_MIN_ELEMENTS`` elements as per-channel int8
             (a resnet18 KDFNet: 19 MB instead of 28 MB); False keeps every tensor float16.
     """
-    model = getattr(model, "module", model)
-    packed = _pack(model.state_dict(), bool(int8))
+    net = savable(model)
+    packed = _pack(net.state_dict(), bool(int8))
+    meta_out: dict[str, Any] = {k: meta.get(k) for k in _META_KEYS if k in meta}
+    meta_out["r"] = float(net.r)
     blob = {
         "format": FORMAT,
         "format_version": FORMAT_VERSION,
         "model_args": {
-            "num_keypoints": model.num_keypoints,
-            "backbone": model.backbone_name,
-            "field": getattr(model, "field", "distance"),
+            "num_keypoints": net.num_keypoints,
+            "backbone": net.backbone_name,
+            "field": getattr(net, "field", "distance"),
         },
-        "meta": {k: meta.get(k) for k in _META_KEYS if k in meta},
+        "meta": meta_out,
         "tensors": packed,
         "sha256": _digest(packed),
     }
-    blob["meta"]["r"] = float(model.r)
     buf = io.BytesIO()
     torch.save(blob, buf)
     return str(atomic_write(path, buf.getvalue()))

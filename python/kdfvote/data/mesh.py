@@ -139,7 +139,7 @@ def load_mesh(path: str | os.PathLike) -> Mesh:
         tm = trimesh.load(str(path), force="mesh", process=False)
     except Exception as e:  # noqa: BLE001 - trimesh raises many kinds
         raise ValueError(f"{path}: cannot read mesh ({type(e).__name__}: {e})") from e
-    if not hasattr(tm, "faces") or len(getattr(tm, "vertices", [])) == 0:
+    if not isinstance(tm, trimesh.Trimesh) or len(tm.vertices) == 0:
         raise ValueError(f"{path}: no triangle mesh in file")
     if path.suffix.lower() == ".ply":
         _check_ply_counts(path, len(tm.vertices), len(tm.faces))

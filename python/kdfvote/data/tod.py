@@ -247,8 +247,9 @@ def _target(msg: dict, source: str) -> dict[str, Any]:
     if not isinstance(msg, dict):
         raise ValueError(f"{source}: a target must be a message {{...}}, got {msg!r}")
     tr = _message_field(msg, "transform", source)
-    el = [_number(v, "transform.element", source) for v in tr.get("element", [])]
-    el = np.asarray(el, dtype=np.float64)
+    el = np.asarray(
+        [_number(v, "transform.element", source) for v in tr.get("element", [])], dtype=np.float64
+    )
     if el.shape != (16,) or not np.all(np.isfinite(el)):
         raise ValueError(f"{source}: transform needs 16 elements (finite), got {el.size}")
     kps = msg.get("keypoints", [])
