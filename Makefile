@@ -31,11 +31,12 @@ test-python: build-dev ## pytest (hypothesis property tests, accuracy, data, net
 
 test: test-rust test-python ## the whole suite: cargo test + pytest
 
-lint: build-dev ## cargo fmt --check, clippy -D warnings, ruff, mypy stubtest
+lint: build-dev ## cargo fmt --check, clippy -D warnings, ruff check + format --check, mypy, stubtest
 	cargo fmt --all -- --check
 	cargo clippy --workspace --all-targets -- -D warnings
 	$(VENV)/bin/ruff check python tests bench tools
 	$(VENV)/bin/ruff format --check python tests bench tools
+	$(PY) -m mypy python/kdfvote
 	$(PY) -m mypy.stubtest kdfvote._core
 
 bench: build-dev ## benchmarks: vote, renderer, training speed (tables + bench/results/*.json)
