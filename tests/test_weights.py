@@ -61,3 +61,19 @@ def test_unknown_pretrained_name():
 
     with pytest.raises(ValueError, match="swab"):
         pretrained_path("nope")
+
+
+def test_a_network_without_its_records_is_refused_and_ddp_is_unwrapped(net, tmp_path):
+    from kdfvote.checkpoint import savable, save_checkpoint
+
+    class Wrapped(torch.nn.Module):  # what DistributedDataParallel looks like here: .module
+        def __init__(self, module):
+            super().__init__()
+            self.module = module
+
+    assert savable(Wrapped(net)) is net
+    for save in (save_weights, save_checkpoint):
+        args = (META,) if save is save_weights else ()
+        with pytest.raises(TypeError, match="backbone_name"):
+            save(tmp_path / "x.pt", torch.nn.Linear(2, 2), *args)
+    assert not (tmp_path / "x.pt").exists()
