@@ -5,7 +5,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.kdfvote-deps-$(shell cat pyproject.toml | sha1sum | cut -c1-12)
 
 .DEFAULT_GOAL := help
-.PHONY: help venv build-dev test test-rust test-python lint bench demo clean
+.PHONY: help venv build-dev test test-rust test-python lint wheel sdist bench demo clean
 
 help: ## show this help
 	@grep -E '^[a-zA-Z_-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  %-12s %s\n", $$1, $$2}'
@@ -38,6 +38,12 @@ lint: build-dev ## cargo fmt --check, clippy -D warnings, ruff check + format --
 	$(VENV)/bin/ruff format --check python tests bench tools
 	$(PY) -m mypy python/kdfvote
 	$(PY) -m mypy.stubtest kdfvote._core
+
+wheel: $(STAMP) ## dist/: the abi3 manylinux_2_17 wheel (maturin --zig), checked by auditwheel show
+	$(PY) tools/build_dist.py wheel --out dist
+
+sdist: $(STAMP) ## dist/: the source distribution (Rust sources, Cargo.lock, LICENSE)
+	$(PY) tools/build_dist.py sdist --out dist
 
 bench: build-dev ## benchmarks: vote, renderer, training speed (tables + bench/results/*.json)
 	$(PY) bench/vote.py

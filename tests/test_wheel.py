@@ -1,11 +1,14 @@
-"""The release wheel: abi3, installs into a fresh venv and works there with no Rust toolchain."""
+"""The release files: the abi3 manylinux_2_17 wheel ``make wheel`` builds installs into a fresh venv
+and works there with no Rust toolchain; the sdist holds what a source build needs."""
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import subprocess
 import sys
+import tarfile
 import venv
 import zipfile
 from pathlib import Path
@@ -16,34 +19,52 @@ from conftest import REPO
 
 pytestmark = pytest.mark.slow
 
+BUILD = [sys.executable, str(REPO / "tools" / "build_dist.py")]  # what `make wheel/sdist` run
+
 
 @pytest.fixture(scope="module")
 def wheel(tmp_path_factory) -> Path:
-    maturin = shutil.which("maturin") or str(Path(sys.executable).with_name("maturin"))
     out = tmp_path_factory.mktemp("wheels")
-    subprocess.run(
-        [
-            maturin,
-            "build",
-            "--release",
-            "--out",
-            str(out),
-            "--manifest-path",
-            str(REPO / "rust/kdfvote-py/Cargo.toml"),
-        ],
+    res = subprocess.run(
+        [*BUILD, "wheel", "--out", str(out)],
         cwd=REPO,
-        check=True,
         capture_output=True,
-        timeout=900,
+        text=True,
+        timeout=1200,  # a fresh release build (fat LTO): ~2 min of CPU, longer on a busy machine
     )
+    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+    assert "auditwheel show: consistent with manylinux_2_17_" in res.stdout, res.stdout
     (whl,) = out.glob("kdfvote-*.whl")
     return whl
 
 
+@pytest.fixture(scope="module")
+def sdist(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("sdist")
+    subprocess.run([*BUILD, "sdist", "--out", str(out)], cwd=REPO, check=True, timeout=300)
+    (sd,) = out.glob("kdfvote-*.tar.gz")
+    return sd
+
+
 class TestWheel:
-    def test_is_abi3_and_complete(self, wheel):
-        assert "abi3" in wheel.name, wheel.name
+    def test_is_abi3_manylinux_2_17_and_complete(self, wheel):
+        assert wheel.name.startswith("kdfvote-") and "-cp310-abi3-" in wheel.name, wheel.name
         names = zipfile.ZipFile(wheel).namelist()
+        (info,) = [n for n in names if n.endswith(".dist-info/WHEEL")]
+        tags = [
+            line.split(":", 1)[1].strip()
+            for line in zipfile.ZipFile(wheel).read(info).decode().splitlines()
+            if line.startswith("Tag:")
+        ]
+        # glibc >= 2.17 (manylinux2014): CentOS 7, Ubuntu 14.04 and later, whatever built it
+        assert "cp310-abi3-manylinux_2_17_x86_64" in tags or (
+            "cp310-abi3-manylinux_2_17_aarch64" in tags
+        ), tags
+        assert all("manylinux_2_17" in t or "manylinux2014" in t for t in tags), tags
+        (meta,) = [n for n in names if n.endswith(".dist-info/METADATA")]
+        metadata = zipfile.ZipFile(wheel).read(meta).decode()
+        assert "License-Expression: MIT" in metadata
+        assert any(n.endswith(".dist-info/licenses/LICENSE") for n in names)
         for f in (
             "kdfvote/__init__.py",
             "kdfvote/_core.pyi",
@@ -95,3 +116,47 @@ class TestWheel:
         )
         assert out.returncode == 0, out.stderr
         assert out.stdout.startswith("ok")
+
+
+class TestSdist:
+    def test_holds_the_sources_a_build_needs(self, sdist):
+        with tarfile.open(sdist) as tar:
+            names = {n.split("/", 1)[1] for n in tar.getnames() if "/" in n}
+            pkg_info = tar.extractfile(f"{sdist.name[: -len('.tar.gz')]}/PKG-INFO").read().decode()
+        for f in (
+            "pyproject.toml",
+            "Cargo.toml",
+            "Cargo.lock",
+            "LICENSE",
+            "README.md",
+            "rust/kdfvote-core/Cargo.toml",
+            "rust/kdfvote-py/Cargo.toml",
+            "python/kdfvote/__init__.py",
+            "python/kdfvote/_core.pyi",
+            "python/kdfvote/py.typed",
+            "python/kdfvote/pretrained/swab.pt",
+        ):
+            assert f in names, f
+        tracked = subprocess.run(
+            ["git", "ls-files", "rust/*.rs"], cwd=REPO, capture_output=True, text=True, check=True
+        ).stdout.split()
+        assert tracked and set(tracked) <= names, sorted(set(tracked) - names)
+        assert not any(n.endswith((".so", ".pyd")) for n in names), "a built binary in the sdist"
+        assert "License-Expression: MIT" in pkg_info
+
+    def test_its_cargo_workspace_resolves_from_its_lock_file(self, sdist, tmp_path):
+        if shutil.which("cargo") is None:
+            pytest.skip("cargo is not installed")
+        with tarfile.open(sdist) as tar:
+            tar.extractall(tmp_path, filter="data")
+        (root,) = tmp_path.iterdir()
+        res = subprocess.run(
+            ["cargo", "metadata", "--locked", "--format-version", "1"],
+            cwd=root,
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
+        assert res.returncode == 0, res.stderr
+        members = {p["name"] for p in json.loads(res.stdout)["packages"] if p["source"] is None}
+        assert members == {"kdfvote-core", "kdfvote-py"}
