@@ -5,7 +5,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.kdfvote-deps-$(shell cat pyproject.toml | sha1sum | cut -c1-12)
 
 .DEFAULT_GOAL := help
-.PHONY: help venv build-dev test test-rust test-python lint bench demo clean
+.PHONY: help venv build-dev test test-rust test-python lint wheel sdist bench demo clean
 
 help: ## show this help
 	@grep -E '^[a-zA-Z_-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  %-12s %s\n", $$1, $$2}'
@@ -31,12 +31,19 @@ test-python: build-dev ## pytest (hypothesis property tests, accuracy, data, net
 
 test: test-rust test-python ## the whole suite: cargo test + pytest
 
-lint: build-dev ## cargo fmt --check, clippy -D warnings, ruff, mypy stubtest
+lint: build-dev ## cargo fmt --check, clippy -D warnings, ruff check + format --check, mypy, stubtest
 	cargo fmt --all -- --check
 	cargo clippy --workspace --all-targets -- -D warnings
 	$(VENV)/bin/ruff check python tests bench tools
 	$(VENV)/bin/ruff format --check python tests bench tools
+	$(PY) -m mypy python/kdfvote
 	$(PY) -m mypy.stubtest kdfvote._core
+
+wheel: $(STAMP) ## dist/: the abi3 manylinux_2_17 wheel (maturin --zig), checked by auditwheel show
+	$(PY) tools/build_dist.py wheel --out dist
+
+sdist: $(STAMP) ## dist/: the source distribution (Rust sources, Cargo.lock, LICENSE)
+	$(PY) tools/build_dist.py sdist --out dist
 
 bench: build-dev ## benchmarks: vote, renderer, training speed (tables + bench/results/*.json)
 	$(PY) bench/vote.py
