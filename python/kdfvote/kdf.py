@@ -15,6 +15,8 @@ from typing import Any
 
 import numpy as np
 
+from ._checks import _is_torch
+
 __all__ = ["DEFAULT_R", "MIN_DISTANCE", "decode", "encode", "field", "radius_for_size"]
 
 #: r for 256x256 inputs, as in the paper.
@@ -22,10 +24,6 @@ DEFAULT_R: float = 16.0
 
 #: Distances are clamped to at least this many pixels before the log (see :func:`encode`).
 MIN_DISTANCE: float = 1e-3
-
-
-def _is_torch(x: Any) -> bool:
-    return type(x).__module__.startswith("torch") and hasattr(x, "device")
 
 
 def _check_r(r: float) -> float:

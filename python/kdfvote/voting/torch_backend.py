@@ -1,12 +1,12 @@
 """The vote as batched torch tensor operations: the backend for CUDA tensors.
 
-Voters and triplets are drawn by ``kdfvote.sampling`` (so the result matches the native core for
-the same seed); hypotheses for all B × K fields are computed at once on the tensors' device in
-float64. Every hypothesis is scored in float32 with ``torch.cdist`` (in chunks that bound
-memory); the best few per field are rescored in float64, which decides the winner and its count
-as the native core does. (On exact fields, where thousands tie on every voter, float32 cannot
-rank the fits, and the winner may be another hypothesis within ~1e-4 px of the native one.)
-Refinement reuses ``kdfvote.reference.refine``.
+Voters and triplets are drawn by :mod:`kdfvote.voting.sampling` (so the result matches the native
+core for the same seed); hypotheses for all B × K fields are computed at once on the tensors'
+device in float64. Every hypothesis is scored in float32 with ``torch.cdist`` (in chunks that
+bound memory); the best few per field are rescored in float64, which decides the winner and its
+count as the native core does. (On exact fields, where thousands tie on every voter, float32
+cannot rank the fits, and the winner may be another hypothesis within ~1e-4 px of the native
+one.) Refinement reuses :func:`kdfvote.voting.reference.refine_winner`.
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ import numpy as np
 import torch
 
 from . import sampling
-from ._vote_inputs import VoteResult, prepare_inputs
+from ._inputs import VoteResult, prepare_inputs
 from .reference import COINCIDENT_EPS, refine_winner
 
 #: Elements of the (tasks, hypotheses, voters) residual tensor computed at a time.

@@ -1,27 +1,21 @@
-"""``kdfvote.vote``: validation, dtype and shape handling, and the choice of backend.
+"""``kdfvote.vote``: the dispatcher, which chooses the backend and hands it the arguments.
 
-Backends: ``"native"`` (the Rust core, for NumPy arrays and CPU tensors), ``"torch"`` (a batched
-torch implementation, used for CUDA tensors), ``"reference"`` (plain NumPy, slow, the oracle).
-All three sample the same voters and triplets, so they agree for the same seed.
+Backends: ``"native"`` (:mod:`.native`, the Rust core, for NumPy arrays and CPU tensors),
+``"torch"`` (:mod:`.torch_backend`, batched torch, used for CUDA tensors), ``"reference"``
+(:mod:`.reference`, plain NumPy, slow, the oracle). All three sample the same voters and
+triplets (:mod:`.sampling`), so they agree for the same seed. Each backend validates its inputs
+with :func:`~kdfvote.voting._inputs.prepare_inputs`; none imports this module.
 """
 
 from __future__ import annotations
 
 from typing import Any
 
-from . import _core
-from ._vote_inputs import (  # re-exported: the leaf's public names
-    MAX_THREADS,
-    MAX_TRIPLETS,
-    STRATEGIES,
-    Backend,
-    Strategy,
-    VoteResult,
-    _is_torch,
-    prepare_inputs,
-)
+from .._checks import _is_torch
+from ._inputs import Backend, Strategy, VoteResult
+from .native import vote_native
 
-__all__ = ["MAX_THREADS", "MAX_TRIPLETS", "STRATEGIES", "VoteResult", "prepare_inputs", "vote"]
+__all__ = ["vote"]
 
 
 def vote(
@@ -84,28 +78,15 @@ def vote(
         on_cuda = any(_is_torch(x) and x.device.type != "cpu" for x in (kdf, mask))
         backend = "torch" if on_cuda else "native"
     if backend == "torch":
-        from ._torch_vote import vote_torch
+        from .torch_backend import vote_torch  # lazily: imports torch
 
         return vote_torch(kdf, mask, **opts)
     if backend == "reference":
-        from .reference import vote as vote_reference
+        from .reference import vote as vote_reference  # lazily: the oracle, rarely used
 
         return vote_reference(kdf, mask, **opts)
     if backend != "native":
         raise ValueError(
             f"backend: expected 'auto', 'native', 'torch' or 'reference', got {backend!r}"
         )
-    inp = prepare_inputs(kdf, mask, **opts)
-    kps, scores, counts, cov = _core.vote(
-        inp.kdf,
-        inp.mask,
-        n_voters=inp.n_voters,
-        n_triplets=inp.n_triplets,
-        threshold=inp.threshold,
-        max_distance=inp.max_distance,
-        refine=inp.refine,
-        seed=inp.seed,
-        num_threads=inp.num_threads,
-        strategy=inp.strategy,
-    )
-    return inp.result(kps, scores, counts, cov)
+    return vote_native(kdf, mask, **opts)

@@ -1,18 +1,19 @@
-"""The vote's leaf: its result type, its validated inputs and the argument checks.
+"""The vote's leaf: its result type, its validated inputs and their checks.
 
-Imports only NumPy, so the dispatcher (:mod:`kdfvote.voting`) and every backend
-(:mod:`kdfvote.reference`, :mod:`kdfvote._torch_vote`, :mod:`kdfvote.direction`) can import it
-without importing each other.
+Imports only NumPy and the shared argument checks (:mod:`kdfvote._checks`), so the dispatcher
+(:mod:`kdfvote.voting.dispatch`) and every backend (:mod:`~kdfvote.voting.native`,
+:mod:`~kdfvote.voting.reference`, :mod:`~kdfvote.voting.torch_backend`,
+:mod:`~kdfvote.voting.direction`) can import it without importing each other.
 """
 
 from __future__ import annotations
 
-import math
-import numbers
 from dataclasses import dataclass
 from typing import Any, Literal
 
 import numpy as np
+
+from .._checks import _as_numpy, _check_int, _check_numeric, _check_positive, _mask_u8
 
 __all__ = ["MAX_THREADS", "MAX_TRIPLETS", "STRATEGIES", "VoteResult", "prepare_inputs"]
 
@@ -71,64 +72,6 @@ class _VoteInputs:
         if not self.batched:
             parts = tuple(None if p is None else p[0] for p in parts)
         return VoteResult(*parts)
-
-
-def _is_torch(x: Any) -> bool:
-    return type(x).__module__.startswith("torch") and hasattr(x, "device")
-
-
-def _as_numpy(x: Any, name: str) -> np.ndarray:
-    if _is_torch(x):
-        if x.device.type != "cpu":
-            raise ValueError(f"{name}: expected a CPU tensor for this backend, got {x.device}")
-        x = x.detach()
-        if str(x.dtype) in ("torch.bfloat16", "torch.float16"):
-            x = x.float()  # autocast outputs: NumPy has no bfloat16, float32 is what votes
-        return x.numpy()  # shares memory: no copy
-    if isinstance(x, np.ndarray):
-        return x
-    if isinstance(x, (list, tuple)):
-        return np.asarray(x)
-    raise TypeError(f"{name}: expected a numpy array or torch tensor, got {type(x).__name__}")
-
-
-def _check_int(name: str, value: Any, minimum: int, maximum: int = 2**64 - 1) -> int:
-    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
-        raise TypeError(f"{name}: expected an integer >= {minimum}, got {type(value).__name__}")
-    if value < minimum:
-        raise ValueError(f"{name}: expected an integer >= {minimum}, got {value}")
-    if value > maximum:  # the core takes 64-bit integers: say so instead of an OverflowError
-        top = "2**64 - 1" if maximum == 2**64 - 1 else str(maximum)
-        raise ValueError(f"{name}: expected an integer in [{minimum}, {top}], got {value}")
-    return int(value)
-
-
-def _check_positive(name: str, value: Any, allow_none: bool = False) -> float | None:
-    if value is None and allow_none:
-        return None
-    if isinstance(value, bool) or not isinstance(value, numbers.Real):
-        raise TypeError(f"{name}: expected a number > 0, got {type(value).__name__}")
-    if not (value > 0 and math.isfinite(value)) and not (allow_none and value == math.inf):
-        raise ValueError(f"{name}: expected a finite number > 0, got {value}")
-    return float(value)
-
-
-def _check_numeric(name: str, dtype: np.dtype, *, allow_bool: bool = True) -> None:
-    if dtype.kind not in ("biuf" if allow_bool else "iuf"):
-        kinds = "a real numeric or bool" if allow_bool else "a real numeric (not bool)"
-        raise TypeError(f"{name}: expected {kinds} dtype, got {dtype}")
-
-
-def _mask_u8(m: np.ndarray, name: str = "mask") -> np.ndarray:
-    """A mask as C-contiguous uint8 0/1 (nonzero = object); NaN pixels are an error."""
-    if m.dtype == np.bool_:
-        return np.ascontiguousarray(m).view(np.uint8)
-    if m.dtype.kind == "f":
-        nan = np.isnan(m)
-        if nan.any():
-            idx = [int(i) for i in np.argwhere(nan)[0]]
-            raise ValueError(f"{name}: expected 0 / nonzero values, found NaN at index {idx}")
-    return np.ascontiguousarray(m != 0).view(np.uint8)
 
 
 def prepare_inputs(
