@@ -457,7 +457,7 @@ def target_geometry(examples: int):
             weights=w,
             allowed=allowed,
         )
-        call(geometry.project, names, K, np.eye(3), np.array([0, 0, 100.0]), obj)
+        call(geometry.project, names, obj, K, np.eye(3), np.array([0, 0, 100.0]))
         call(geometry.procrustes, names, obj, obj)
         call(geometry.triangulate_stereo, names, img, img, 500.0, 500.0, 320.0, 240.0, conf)
 

@@ -49,9 +49,9 @@ class TestSolveAxisPose:
         kps3 = SWAB @ random_rotation(rng).T + rng.normal(0, 20, 3)  # any axis, any offset
         R = random_rotation(rng)
         t = np.array([rng.uniform(-30, 30), rng.uniform(-30, 30), rng.uniform(250, 600)])
-        uv = project(K, R, t, kps3)
+        uv = project(kps3, K, R, t)
         Rs, ts = solve_axis_pose(kps3, uv, K)
-        np.testing.assert_allclose(project(K, Rs, ts, kps3), uv, atol=1e-8)
+        np.testing.assert_allclose(project(kps3, K, Rs, ts), uv, atol=1e-8)
         Rc, tc = canonical_roll(R, t, kps3)
         np.testing.assert_allclose(Rs, Rc, atol=1e-9)
         np.testing.assert_allclose(ts, tc, atol=1e-7)
@@ -64,7 +64,7 @@ class TestSolveAxisPose:
         for angle in (0.3, 1.7, -2.9):
             R2, t2 = _roll(R, t, SWAB, angle)
             np.testing.assert_allclose(
-                project(K, R2, t2, SWAB), project(K, R, t, SWAB), atol=1e-9
+                project(SWAB, K, R2, t2), project(SWAB, K, R, t), atol=1e-9
             )  # the roll is invisible in the keypoints
             Rc, tc = canonical_roll(R2, t2, SWAB)
             np.testing.assert_allclose(Rc, base[0], atol=1e-12)
@@ -78,21 +78,21 @@ class TestSolveAxisPose:
     def test_noise_is_averaged(self):
         rng = np.random.default_rng(9)
         R, t = random_rotation(rng), np.array([0.0, 0.0, 300.0])
-        uv = project(K, R, t, SWAB)
+        uv = project(SWAB, K, R, t)
         errs = []
         for _ in range(20):
             Rs, ts = solve_axis_pose(SWAB, uv + rng.normal(0, 0.3, uv.shape), K)
-            errs.append(np.abs(project(K, Rs, ts, SWAB) - uv).max())
+            errs.append(np.abs(project(SWAB, K, Rs, ts) - uv).max())
         assert np.median(errs) < 0.6
 
     def test_weights_drop_unusable_keypoints(self):
         R, t = random_rotation(np.random.default_rng(2)), np.array([0.0, 0.0, 300.0])
-        uv = project(K, R, t, SWAB)
+        uv = project(SWAB, K, R, t)
         uv[1] = np.nan
         cov = np.tile(np.eye(2), (4, 1, 1))
         cov[1] = np.nan
         Rs, ts = solve_axis_pose(SWAB, uv, K, weights=cov)
-        np.testing.assert_allclose(project(K, Rs, ts, SWAB)[[0, 2, 3]], uv[[0, 2, 3]], atol=1e-8)
+        np.testing.assert_allclose(project(SWAB, K, Rs, ts)[[0, 2, 3]], uv[[0, 2, 3]], atol=1e-8)
 
     @pytest.mark.parametrize(
         ("kwargs", "match"),
@@ -104,7 +104,7 @@ class TestSolveAxisPose:
         ],
     )
     def test_bad_input(self, kwargs, match):
-        uv = project(K, np.eye(3), np.array([0, 0, 300.0]), SWAB)
+        uv = project(SWAB, K, np.eye(3), np.array([0, 0, 300.0]))
         args = {"object_points": SWAB, "image_points": uv, "K": K, **kwargs}
         if kwargs.get("object_points") is not None and len(args["object_points"]) != 4:
             args["image_points"] = uv[:3]
@@ -114,7 +114,7 @@ class TestSolveAxisPose:
             )
 
     def test_two_keypoints_are_not_enough(self):
-        uv = project(K, np.eye(3), np.array([0, 0, 300.0]), SWAB)
+        uv = project(SWAB, K, np.eye(3), np.array([0, 0, 300.0]))
         uv[:2] = np.nan
         with pytest.raises(ValueError, match="3 usable"):
             solve_axis_pose(SWAB, uv, K)

@@ -1,9 +1,11 @@
-"""kdfvote.geometry: projection, PnP (plain / RANSAC / covariance-weighted), stereo, Procrustes."""
+"""kdfvote.geometry: projection (both argument orders), PnP (plain / RANSAC / weighted), stereo,
+Procrustes."""
 
 from __future__ import annotations
 
 import json
 import re
+import warnings
 
 import numpy as np
 import pytest
@@ -40,7 +42,7 @@ def _scene(n=9, seed=0):
     X = rng.normal(size=(n, 3)) * 50.0
     R = _rot([0.3, -0.2, 0.5])
     t = np.array([10.0, -20.0, 800.0])
-    return X, R, t, project(K_LMO, R, t, X)
+    return X, R, t, project(X, K_LMO, R, t)
 
 
 def _lmo_ape():
@@ -61,7 +63,7 @@ def _lmo_ape():
 class TestProject:
     def test_hand_computed(self):
         K = np.array([[100.0, 0, 50], [0, 100.0, 60], [0, 0, 1]])
-        uv = project(K, np.eye(3), np.zeros(3), [[1.0, 2.0, 4.0]])
+        uv = project([[1.0, 2.0, 4.0]], K, np.eye(3), np.zeros(3))
         np.testing.assert_allclose(uv, [[75.0, 110.0]])
 
     def test_matches_opencv(self):
@@ -74,22 +76,46 @@ class TestProject:
         X, R, t, uv = _scene()
         Rs = np.stack([R, np.eye(3)])
         ts = np.stack([t, [0, 0, 500.0]])
-        out = project(K_LMO, Rs, ts, X)
+        out = project(X, K_LMO, Rs, ts)
         assert out.shape == (2, 9, 2)
         np.testing.assert_allclose(out[0], uv)
-        np.testing.assert_allclose(out[1], project(K_LMO, np.eye(3), [0, 0, 500.0], X))
-        np.testing.assert_allclose(project(K_LMO, R, t.reshape(3, 1), X), uv)
+        np.testing.assert_allclose(out[1], project(X, K_LMO, np.eye(3), [0, 0, 500.0]))
+        np.testing.assert_allclose(project(X, K_LMO, R, t.reshape(3, 1)), uv)
 
     def test_exception(self):
         X, R, t, _ = _scene()
         with pytest.raises(ValueError, match="K"):
-            project(np.eye(2), R, t, X)
+            project(X, np.eye(2), R, t)
         with pytest.raises(ValueError, match="R"):
-            project(K_LMO, np.eye(4), t, X)
+            project(X, K_LMO, np.eye(4), t)
         with pytest.raises(ValueError, match="t"):
-            project(K_LMO, R, np.zeros(4), X)
+            project(X, K_LMO, R, np.zeros(4))
         with pytest.raises(ValueError, match="points"):
-            project(K_LMO, R, t, X[:, :2])
+            project(X[:, :2], K_LMO, R, t)
+
+    def test_new_order_does_not_warn(self):
+        X, R, t, _ = _scene(3)  # 3 points: X is (3, 3) like K and R, yet nothing is ambiguous
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            uv = project(X, K_LMO, R, t)
+            project(X, K_LMO, np.stack([R, R]), np.stack([t, t]))
+        cv_uv = cv2.projectPoints(X, cv2.Rodrigues(R)[0], t, K_LMO, None)[0].reshape(-1, 2)
+        np.testing.assert_allclose(uv, cv_uv, atol=1e-9)
+
+    @pytest.mark.parametrize("n", [3, 9])
+    def test_old_order_warns_and_gives_the_same(self, n):
+        X, R, t, uv = _scene(n)
+        for t_old in (t, t.reshape(3, 1), t.tolist()):
+            with pytest.warns(DeprecationWarning, match=r"project\(points, K, R, t\)"):
+                np.testing.assert_array_equal(project(K_LMO, R, t_old, X), uv)
+        Rs, ts = np.stack([R, np.eye(3)]), np.stack([t, [0, 0, 500.0]])
+        with pytest.warns(DeprecationWarning):
+            np.testing.assert_array_equal(project(K_LMO, Rs, ts, X), project(X, K_LMO, Rs, ts))
+
+    def test_render_alias_is_the_same_function(self):
+        from kdfvote.data.render import project_points
+
+        assert project_points is project
 
 
 class TestSolvePnP:
@@ -106,7 +132,7 @@ class TestSolvePnP:
     @pytest.mark.parametrize("method", ["epnp", "sqpnp", "ap3p", "iterative"])
     def test_noisy_recovers_pose(self, method):
         verts, kp, R, t = _lmo_ape()
-        uv = project(K_LMO, R, t, kp)
+        uv = project(kp, K_LMO, R, t)
         rng = np.random.default_rng(3)
         Re, te = solve_pnp(kp, uv + rng.normal(size=uv.shape) * 0.5, K_LMO, method=method)
         assert _rot_err_deg(Re, R) < 3.0
@@ -129,7 +155,7 @@ class TestSolvePnP:
     def test_weighted_beats_unweighted(self):
         """3 of 9 keypoints 10x noisier: weighting by their covariance helps (30 seeded trials)."""
         verts, kp, R, t = _lmo_ape()
-        uv = project(K_LMO, R, t, kp)
+        uv = project(kp, K_LMO, R, t)
         sigma = np.full(9, 1.0)
         sigma[[0, 3, 6]] = 10.0
         cov = (sigma**2)[:, None, None] * np.eye(2)
@@ -177,7 +203,7 @@ class TestSolvePnP:
         np.testing.assert_allclose(t1, t0, atol=1e-4)
 
         def cost(Rm, tv):
-            return np.sum((project(K_LMO, Rm, tv, X) - obs) ** 2)
+            return np.sum((project(X, K_LMO, Rm, tv) - obs) ** 2)
 
         assert cost(R1, t1) <= cost(R0, t0) + 1e-9
 
@@ -191,7 +217,7 @@ class TestSolvePnP:
         inv = np.linalg.inv(cov)
 
         def cost(Rm, tv):
-            r = project(K_LMO, Rm, tv, X) - obs
+            r = project(X, K_LMO, Rm, tv) - obs
             return float(np.einsum("ni,nij,nj->", r, inv, r))
 
         c0 = cost(Rw, tw)
@@ -208,7 +234,7 @@ class TestSolvePnP:
         import kdfvote
 
         verts, kp, R, t = _lmo_ape()
-        uv = project(K_LMO, R, t, kp)
+        uv = project(kp, K_LMO, R, t)
         x0, y0 = np.floor(uv.min(axis=0)).astype(int) - 20
         x1, y1 = np.ceil(uv.max(axis=0)).astype(int) + 20
         ys, xs = np.mgrid[y0:y1, x0:x1]

@@ -257,7 +257,7 @@ class TestNoSilentWrongResults:
         rng = np.random.default_rng(1)
         obj = rng.uniform(-50, 50, (8, 3))
         R, t = np.eye(3), np.array([10.0, -5.0, 600.0])
-        return obj, project(self.K, R, t, obj), R, t
+        return obj, project(obj, self.K, R, t), R, t
 
     def test_one_K_check_for_pnp_and_renderer(self):
         require("cv2")

@@ -49,6 +49,8 @@ class TestWheel:
             "kdfvote/_core.pyi",
             "kdfvote/py.typed",
             "kdfvote/reference.py",
+            "kdfvote/voting/__init__.py",
+            "kdfvote/geometry/__init__.py",
             "kdfvote/pretrained/swab.pt",
         ):
             assert f in names, f

@@ -112,7 +112,7 @@ def _plain(x: Any) -> Any:
 def _solver(keypoints_3d: Any) -> str | None:
     if keypoints_3d is None:
         return None
-    from .axial import is_collinear
+    from .geometry.axial import is_collinear
 
     return "axis" if is_collinear(np.asarray(keypoints_3d, dtype=np.float64)) else "pnp"
 

@@ -181,7 +181,7 @@ def _gt_pose(inst, K, kp3d, fields: str, noise: tuple[float, float], seed: int, 
     x0, y0 = max(int(xs.min()) - pad, 0), max(int(ys.min()) - pad, 0)
     x1 = min(int(xs.max()) + pad + 1, mask.shape[1])
     y1 = min(int(ys.max()) + pad + 1, mask.shape[0])
-    kp2 = project(K, inst["R"], inst["t"], kp3d) - (x0, y0)
+    kp2 = project(kp3d, K, inst["R"], inst["t"]) - (x0, y0)
     D = kdf.field(kp2, y1 - y0, x1 - x0)
     if fields == "noisy":
         sigma, frac = noise

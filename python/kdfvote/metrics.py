@@ -25,7 +25,8 @@ from typing import Any
 
 import numpy as np
 
-from .geometry import _array, _intrinsics, _points, _pose_stack, _positive
+from ._checks import _array, _intrinsics, _points, _pose_stack, _positive
+from .geometry.projection import _project_poses
 
 __all__ = [
     "LMO_SYMMETRIC_IDS",
@@ -88,12 +89,6 @@ def _out(values: np.ndarray, single: bool):
 def _transform(pts: np.ndarray, R: np.ndarray, t: np.ndarray) -> np.ndarray:
     """(P,3) by (B,3,3),(B,3) -> (B,P,3): bop's ``transform_pts_Rt`` for each pose."""
     return np.einsum("bij,pj->bpi", R, pts) + t[:, None, :]
-
-
-def _project(pts: np.ndarray, K: np.ndarray, R: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """(P,3) -> (B,P,2): bop's ``project_pts`` (divide by the third homogeneous coordinate)."""
-    h = _transform(pts, R, t) @ K.T
-    return h[..., :2] / h[..., 2:3]
 
 
 def _chunks(n_poses: int, n_pts: int):
@@ -181,7 +176,7 @@ def proj(R_est, t_est, R_gt, t_gt, K, pts):
     p = _model(pts)
     out = np.empty(Re.shape[0])
     for s in _chunks(Re.shape[0], p.shape[0]):
-        diff = _project(p, Kf, Re[s], tE[s]) - _project(p, Kf, Rg[s], tG[s])
+        diff = _project_poses(p, Kf, Re[s], tE[s]) - _project_poses(p, Kf, Rg[s], tG[s])
         out[s] = np.linalg.norm(diff, axis=2).mean(axis=1)
     return _out(out, single)
 
@@ -481,7 +476,7 @@ def mspd(R_est, t_est, R_gt, t_gt, K, pts, syms):
     Kf = _intrinsics(K)
 
     def fn(p, R, t):
-        return _project(p, Kf, R, t)
+        return _project_poses(p, Kf, R, t)
 
     return _sym_max_errors(R_est, t_est, R_gt, t_gt, pts, syms, fn)
 

@@ -70,7 +70,7 @@ class Pose:
 
 def solver_for(keypoints_3d: Any) -> str:
     """The pose solver for these model keypoints: "axis" when they are collinear, else "pnp"."""
-    from .axial import is_collinear
+    from .geometry.axial import is_collinear
 
     return "axis" if is_collinear(keypoints_3d) else "pnp"
 
@@ -193,7 +193,7 @@ def pose_from_keypoints(
         )
     cov_used = None if cov is None else cov[used]
     if solver == "axis":
-        from .axial import solve_axis_pose
+        from .geometry.axial import solve_axis_pose
 
         R, t = solve_axis_pose(kps3[used], res.keypoints[used], K, weights=cov_used)
     else:
@@ -365,7 +365,7 @@ class PoseEstimator:
         weighted = self.pose_kwargs.get("weighted", True)
         kw.setdefault("refine", weighted)
         if self.field == "direction":
-            from .direction import direction_vote
+            from .voting.direction import direction_vote
 
             kw.pop("max_distance", None)
             return direction_vote(pred.directions[index], mask, **kw)
@@ -526,8 +526,8 @@ def _checkpoint_obj_id(meta: dict) -> int | None:
 
 
 def _read_K(spec: str) -> np.ndarray:
+    from ._checks import check_intrinsics
     from ._usage import UsageError
-    from .geometry import check_intrinsics
 
     if os.path.exists(spec):
         try:

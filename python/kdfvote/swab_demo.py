@@ -30,15 +30,15 @@ def scene_errors(
     pose, item: dict[str, Any], mesh_points: np.ndarray, keypoints_3d: np.ndarray
 ) -> dict[str, float]:
     """Keypoint errors and the roll-invariant 2D projection error of one estimate."""
-    from .axial import canonical_roll
     from .geometry import project
+    from .geometry.axial import canonical_roll
     from .metrics import proj
 
     Rg, tg = canonical_roll(item["R"], item["t"], keypoints_3d)
     Re, te = canonical_roll(pose.R, pose.t, keypoints_3d)
     voted = np.linalg.norm(pose.keypoints_2d - item["keypoints_2d"], axis=1)
     reproj = np.linalg.norm(
-        project(item["K"], pose.R, pose.t, keypoints_3d) - item["keypoints_2d"], axis=1
+        project(keypoints_3d, item["K"], pose.R, pose.t) - item["keypoints_2d"], axis=1
     )
     return {
         "proj_px": float(proj(Re, te, Rg, tg, item["K"], mesh_points)),
@@ -64,10 +64,10 @@ def _figure(item, pred, pose, keypoints_3d, mesh_points) -> np.ndarray:
     def outline(R, t, rgb, pic):
         import cv2
 
-        uv = project(item["K"], R, t, mesh_points[:: max(1, len(mesh_points) // 400)])
+        uv = project(mesh_points[:: max(1, len(mesh_points) // 400)], item["K"], R, t)
         for x, y in uv:
             cv2.circle(pic, (int(round(x)), int(round(y))), 1, rgb, -1, cv2.LINE_AA)
-        ends = project(item["K"], R, t, keypoints_3d[[0, -1]])
+        ends = project(keypoints_3d[[0, -1]], item["K"], R, t)
         cv2.line(
             pic,
             tuple(int(round(v)) for v in ends[0]),

@@ -122,7 +122,7 @@ def noisy_fields(
 
 
 def _proj_error(R, t, item, pts, kps3) -> float:
-    from .axial import canonical_roll
+    from .geometry.axial import canonical_roll
     from .metrics import proj
 
     Rg, tg = canonical_roll(item["R"], item["t"], kps3)
@@ -151,8 +151,8 @@ def toy_table(settings: ToySettings, *, progress: bool = True) -> dict[str, Any]
     from tqdm.auto import tqdm
 
     from .data.toy import SwabDataset
-    from .direction import direction_vote
     from .voting import vote
+    from .voting.direction import direction_vote
 
     s = settings
     if s.fields not in ("noisy", "trained"):

@@ -338,7 +338,7 @@ class BOPDataset:
 
     def camera(self, scene_id: int, im_id: int) -> np.ndarray:
         """(3, 3) intrinsics of a frame."""
-        from ..geometry import check_intrinsics
+        from .._checks import check_intrinsics
 
         where = f"{self._scene_dir(scene_id) / 'scene_camera.json'}: image {im_id} cam_K"
         K = _numbers(self._cam[scene_id][im_id]["cam_K"], 9, where).reshape(3, 3)
@@ -426,9 +426,9 @@ class BOPDataset:
         }
 
     def _projected_bbox(self, K: np.ndarray, a: dict) -> np.ndarray:
-        from .render import project_points
+        from ..geometry import project
 
-        p = project_points(self.mesh(a["obj_id"]).vertices, K, a["R"], a["t"])
+        p = project(self.mesh(a["obj_id"]).vertices, K, a["R"], a["t"])
         lo, hi = np.floor(p.min(0) + 0.5), np.floor(p.max(0) + 0.5)
         return np.array([lo[0], lo[1], hi[0] - lo[0], hi[1] - lo[1]])
 

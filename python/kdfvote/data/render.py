@@ -28,6 +28,8 @@ from typing import Any
 import numpy as np
 
 from .. import _core
+from .._checks import check_intrinsics  # the one K check, shared with PnP
+from ..geometry.projection import project as project_points  # the one projection, old name
 from .mesh import Mesh, as_mesh
 
 __all__ = ["RenderResult", "project_points", "render", "render_batch"]
@@ -58,14 +60,6 @@ class RenderResult:
     def foreground(self) -> np.ndarray:
         """(H, W) bool: where any mesh is visible."""
         return self.instance > 0
-
-
-def project_points(points, K, R, t) -> np.ndarray:
-    """Project (N, 3) model points with ``K (R X + t)``; returns (N, 2) float64 (x, y)."""
-    X = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    Xc = X @ np.asarray(R, dtype=np.float64).T + np.asarray(t, dtype=np.float64).reshape(3)
-    p = Xc @ np.asarray(K, dtype=np.float64).T
-    return p[:, :2] / p[:, 2:3]
 
 
 def _f64(x: Any, arg: str, dtype: Any = np.float64) -> np.ndarray:
@@ -147,8 +141,6 @@ def _ragged(colors: Any) -> bool:
 
 
 def _intrinsics(K: Any, n: int) -> np.ndarray:
-    from ..geometry import check_intrinsics  # the one K check, shared with PnP
-
     K = _f64(K, "K")
     if K.shape == (3, 3):
         K = np.broadcast_to(check_intrinsics(K, "K"), (n, 3, 3))

@@ -20,10 +20,10 @@ from typing import Any
 
 import numpy as np
 
-from ..geometry import random_rotation
+from ..geometry import project, random_rotation
 from ._batched import BatchRenderedDataset
 from .mesh import Mesh
-from .render import project_points, render_batch
+from .render import render_batch
 
 __all__ = ["LINEMOD_K", "SynthDataset", "procedural_background", "sample_pose"]
 
@@ -356,7 +356,7 @@ class SynthDataset(BatchRenderedDataset):
                 "index": i,
             }
             if self.keypoints_3d is not None:
-                item["keypoints_2d"] = project_points(self.keypoints_3d, self.K, sc["R"], sc["t"])
+                item["keypoints_2d"] = project(self.keypoints_3d, self.K, sc["R"], sc["t"])
             out.append(item)
         return out
 

@@ -17,10 +17,10 @@ from typing import Literal
 
 import numpy as np
 
-from ..geometry import random_rotation
+from ..geometry import project, random_rotation
 from ._batched import BatchRenderedDataset
 from .mesh import Mesh
-from .render import project_points, render_batch
+from .render import render_batch
 
 __all__ = ["SWAB_KEYPOINTS", "SwabDataset", "random_rotation", "swab_mesh"]
 
@@ -190,7 +190,7 @@ class SwabDataset(BatchRenderedDataset):
         )
         out = []
         for i, R, fr in zip(idx, Rs, frames, strict=True):
-            kp = project_points(self.keypoints_3d, self.K, R, self.t)
+            kp = project(self.keypoints_3d, self.K, R, self.t)
             mask = fr.mask(0)
             ys, xs = np.nonzero(mask)
             bbox = (

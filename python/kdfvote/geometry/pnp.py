@@ -1,4 +1,4 @@
-"""Pose geometry: projection, PnP (plain, RANSAC, covariance-weighted), stereo, Procrustes.
+"""PnP: a pose from 2D-3D correspondences (plain, RANSAC, covariance-weighted).
 
 A pose is R (3, 3) and t (3,), model-to-camera (``x_cam = R @ x_model + t``), in the model's units.
 Pixels are (x, y) = (column, row) as in OpenCV. Everything here works in float64; inputs of other
@@ -9,7 +9,8 @@ dtypes are converted once on entry. OpenCV is imported only by :func:`solve_pnp`
 covariances (``kdfvote.vote(..., refine=True).covariance``), finishes with
 :func:`refine_pnp_weighted`: a small Levenberg-Marquardt over an axis-angle + translation update
 that minimises the Mahalanobis reprojection error sum_i r_i^T S_i^-1 r_i (PVNet's
-uncertainty-driven PnP, without its Ceres binary).
+uncertainty-driven PnP, without its Ceres binary). Objects whose keypoints are collinear have
+their own solver, :func:`kdfvote.geometry.axial.solve_axis_pose`.
 """
 
 from __future__ import annotations
@@ -19,21 +20,12 @@ from typing import Any
 
 import numpy as np
 
-__all__ = [
-    "check_intrinsics",
-    "procrustes",
-    "project",
-    "random_rotation",
-    "refine_pnp_weighted",
-    "reprojection_errors",
-    "solve_pnp",
-    "stereo_pose",
-    "triangulate_stereo",
-]
+from .._checks import _array, _intrinsics, _points, _rank_ok
+from .rigid import _rodrigues
+
+__all__ = ["MAX_RANSAC_ITERATIONS", "refine_pnp_weighted", "solve_pnp"]
 
 _METHODS = ("epnp", "sqpnp", "ap3p", "iterative")
-# Relative singular-value ratio under which a point set counts as collinear (or coincident).
-_DEGENERATE_RTOL = 1e-6
 # At most this many 4-point subsets seed method="ap3p" on more than 4 points.
 _AP3P_MAX_SUBSETS = 128
 #: Most RANSAC iterations :func:`solve_pnp` runs (a bound on the work one call can ask for).
@@ -41,61 +33,7 @@ MAX_RANSAC_ITERATIONS = 1_000_000
 
 
 # --------------------------------------------------------------------------------------------
-# validation helpers
-
-
-def _array(x: Any, name: str) -> np.ndarray:
-    try:
-        return np.asarray(x, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"{name} must be a numeric array, got {type(x).__name__}") from exc
-
-
-def _points(x: Any, name: str, dim: int, *, finite: bool = True) -> np.ndarray:
-    arr = _array(x, name)
-    if arr.ndim != 2 or arr.shape[1] != dim:
-        raise ValueError(f"{name} must have shape (N, {dim}), got {arr.shape}")
-    if finite and not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} must be finite (no NaN or inf)")
-    return arr
-
-
-def check_intrinsics(K: Any, name: str = "K") -> np.ndarray:
-    """``K`` as a (3, 3) float64 pinhole intrinsic matrix, or a ValueError naming ``name``.
-
-    The one check of intrinsics shared by PnP, projection, the renderer and the readers: finite,
-    positive focal lengths ``K[0, 0]`` and ``K[1, 1]``, zero below the diagonal and last row
-    exactly ``(0, 0, 1)`` (a scaled matrix such as ``2 * K`` projects the same rays but breaks
-    every formula that reads ``K[2, 2]`` as 1).
-    """
-    arr = _array(K, name)
-    if arr.shape != (3, 3):
-        raise ValueError(f"{name} must be a (3, 3) intrinsic matrix, got shape {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} must be finite (no NaN or inf)")
-    if not (arr[0, 0] > 0 and arr[1, 1] > 0):
-        raise ValueError(
-            f"{name} must have positive focal lengths, got fx={arr[0, 0]}, fy={arr[1, 1]}"
-        )
-    if arr[1, 0] != 0 or arr[2, 0] != 0 or arr[2, 1] != 0 or arr[2, 2] != 1:
-        raise ValueError(
-            f"{name} must be an intrinsic matrix [[fx, s, cx], [0, fy, cy], [0, 0, 1]], got "
-            f"{arr.tolist()}"
-        )
-    return arr
-
-
-def _intrinsics(K: Any) -> np.ndarray:
-    return check_intrinsics(K, "K")
-
-
-def _rank_ok(pts: np.ndarray, rank: int) -> bool:
-    """True when the centred points span at least ``rank`` dimensions (relative tolerance)."""
-    centred = pts - pts.mean(axis=0)
-    s = np.linalg.svd(centred, compute_uv=False)
-    if s.size == 0 or s[0] <= 0:
-        return False
-    return bool(s[rank - 1] > _DEGENERATE_RTOL * s[0])
+# degenerate point sets
 
 
 def _n_distinct(pts: np.ndarray) -> int:
@@ -117,118 +55,6 @@ def _check_correspondences(obj: np.ndarray, img: np.ndarray, what: str = "") -> 
         raise ValueError(f"object_points are collinear{what}: PnP needs points spanning a plane")
     if not _rank_ok(img, 2):
         raise ValueError(f"image_points are collinear or coincident{what}")
-
-
-def _rodrigues(rvec: np.ndarray) -> np.ndarray:
-    """(3,) axis-angle -> (3, 3) rotation (NumPy; exact for small angles)."""
-    theta = float(np.linalg.norm(rvec))
-    k = _skew(rvec)
-    if theta < 1e-12:
-        return np.eye(3) + k
-    a = np.sin(theta) / theta
-    b = (1.0 - np.cos(theta)) / theta**2
-    return np.eye(3) + a * k + b * (k @ k)
-
-
-def _skew(v: np.ndarray) -> np.ndarray:
-    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
-
-
-# --------------------------------------------------------------------------------------------
-# projection
-
-
-def random_rotation(rng: np.random.Generator) -> np.ndarray:
-    """A (3, 3) rotation uniform on SO(3), from a uniform unit quaternion drawn from ``rng``."""
-    q = rng.standard_normal(4)
-    w, x, y, z = q / np.linalg.norm(q)
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ]
-    )
-
-
-def project(K, R, t, points) -> np.ndarray:
-    """Project model points into the image: ``pi(K (R x + t))``.
-
-    Args:
-        K: (3, 3) intrinsic matrix.
-        R: (3, 3) rotation, or a stack (B, 3, 3).
-        t: (3,) or (3, 1) translation, or a stack (B, 3).
-        points: (N, 3) model points.
-
-    Returns:
-        (N, 2) float64 pixel coordinates (x, y), or (B, N, 2) for stacked poses. Points with zero
-        depth give inf/NaN (as in bop_toolkit's ``project_pts``, no clipping).
-
-    Raises:
-        ValueError: a shape is wrong or ``K`` is not a finite intrinsic matrix.
-    """
-    Kf = _intrinsics(K)
-    Rs, ts, single = _pose_stack(R, t)
-    pts = _points(points, "points", 3, finite=False)
-    cam = np.einsum("bij,nj->bni", Rs, pts) + ts[:, None, :]
-    h = cam @ Kf.T
-    with np.errstate(divide="ignore", invalid="ignore"):
-        uv = h[..., :2] / h[..., 2:3]
-    return uv[0] if single else uv
-
-
-def _pose_stack(R: Any, t: Any, name_r: str = "R", name_t: str = "t"):
-    """(3,3)/(B,3,3) and (3,)/(3,1)/(B,3) -> (B,3,3), (B,3), single flag."""
-    Ra = _array(R, name_r)
-    ta = _array(t, name_t)
-    if Ra.shape == (3, 3):
-        single = True
-        Ra = Ra[None]
-    elif Ra.ndim == 3 and Ra.shape[1:] == (3, 3):
-        single = False
-    else:
-        raise ValueError(f"{name_r} must have shape (3, 3) or (B, 3, 3), got {Ra.shape}")
-    if ta.shape in ((3,), (3, 1)):
-        ta = ta.reshape(1, 3)
-    elif not (ta.ndim == 2 and ta.shape[1] == 3) and not (ta.ndim == 3 and ta.shape[1:] == (3, 1)):
-        raise ValueError(f"{name_t} must have shape (3,), (3, 1) or (B, 3), got {ta.shape}")
-    ta = ta.reshape(-1, 3)
-    if single and ta.shape[0] != 1:
-        single = False
-    if Ra.shape[0] != ta.shape[0]:
-        if Ra.shape[0] == 1:
-            Ra = np.broadcast_to(Ra, (ta.shape[0], 3, 3))
-        elif ta.shape[0] == 1:
-            ta = np.broadcast_to(ta, (Ra.shape[0], 3))
-        else:
-            raise ValueError(
-                f"{name_r} and {name_t} hold different numbers of poses: "
-                f"{Ra.shape[0]} and {ta.shape[0]}"
-            )
-    return Ra, ta, single
-
-
-def reprojection_errors(K, R, t, object_points, image_points) -> np.ndarray:
-    """Per-point reprojection error ``|project(K, R, t, X_i) - x_i|`` in pixels.
-
-    Args:
-        K: (3, 3) intrinsic matrix.
-        R: (3, 3) rotation.
-        t: (3,) translation.
-        object_points: (N, 3) model points.
-        image_points: (N, 2) observed pixels.
-
-    Returns:
-        (N,) float64.
-    """
-    obj = _points(object_points, "object_points", 3, finite=False)
-    img = _points(image_points, "image_points", 2, finite=False)
-    if obj.shape[0] != img.shape[0]:
-        raise ValueError(
-            f"object_points and image_points must hold the same number of points, "
-            f"got {obj.shape[0]} and {img.shape[0]}"
-        )
-    return np.linalg.norm(project(K, R, t, obj) - img, axis=1)
 
 
 # --------------------------------------------------------------------------------------------
@@ -603,151 +429,3 @@ def solve_pnp(
         mask[np.flatnonzero(use)[inl_u]] = True
         return R, t, mask
     return R, t
-
-
-# --------------------------------------------------------------------------------------------
-# stereo and Procrustes
-
-
-def _positive(x: Any, name: str) -> float:
-    try:
-        v = float(x)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"{name} must be a positive number, got {x!r}") from exc
-    if not (np.isfinite(v) and v > 0):
-        raise ValueError(f"{name} must be a finite positive number, got {x!r}")
-    return v
-
-
-def triangulate_stereo(uv_left, uv_right, fx, fy, cx, cy, baseline) -> np.ndarray:
-    """3D points from a rectified stereo pair (KeyPose / TOD convention).
-
-    With disparity ``d = u_l - u_r``: ``Z = fx * baseline / d``, ``X = (u_l - cx) Z / fx``,
-    ``Y = (v_l - cy) Z / fy``, in the left camera's frame and the baseline's units. The right
-    image's v is not used (rectified: it equals the left one).
-
-    Args:
-        uv_left: (N, 2) pixels (u, v) in the left image.
-        uv_right: (N, 2) pixels in the right image (only u is used).
-        fx, fy: focal lengths in pixels (> 0).
-        cx, cy: principal point in pixels.
-        baseline: distance between the camera centres (> 0), e.g. metres for TOD.
-
-    Returns:
-        (N, 3) float64 points in the left camera frame.
-
-    Raises:
-        ValueError: shape mismatch, non-finite values, non-positive focal length or baseline,
-            or a non-positive disparity.
-    """
-    left = _points(uv_left, "uv_left", 2)
-    right = _points(uv_right, "uv_right", 2)
-    if left.shape != right.shape:
-        raise ValueError(
-            f"uv_left and uv_right must have the same shape, got {left.shape} and {right.shape}"
-        )
-    fx_, fy_, b = _positive(fx, "fx"), _positive(fy, "fy"), _positive(baseline, "baseline")
-    cx_, cy_ = float(cx), float(cy)
-    if not (np.isfinite(cx_) and np.isfinite(cy_)):
-        raise ValueError(f"cx and cy must be finite, got {cx!r}, {cy!r}")
-    d = left[:, 0] - right[:, 0]
-    if np.any(d <= 0):
-        i = int(np.flatnonzero(d <= 0)[0])
-        raise ValueError(
-            f"disparity uv_left[:, 0] - uv_right[:, 0] must be positive, got {d[i]} at point {i}"
-        )
-    z = fx_ * b / d
-    x = (left[:, 0] - cx_) * z / fx_
-    y = (left[:, 1] - cy_) * z / fy_
-    return np.stack([x, y, z], axis=1)
-
-
-def procrustes(src, dst) -> tuple[np.ndarray, np.ndarray]:
-    """Rigid fit ``dst ~ R @ src + t`` (Kabsch; no scale; never a reflection).
-
-    Minimises ``sum_i |R src_i + t - dst_i|^2`` over rotations (det R = +1): when the best
-    orthogonal fit is a reflection, the sign of the smallest singular direction is flipped.
-    Collinear points (two keypoints on a symmetry axis) fix R only up to a rotation about the
-    line; then the smallest rotation taking the source line onto the target line is returned.
-
-    Args:
-        src: (N, 3) points, N >= 2, not all coincident.
-        dst: (N, 3) corresponding points.
-
-    Returns:
-        (R (3, 3), t (3,)) float64.
-
-    Raises:
-        ValueError: shape mismatch, non-finite values, fewer than 2 points, coincident points.
-    """
-    a = _points(src, "src", 3)
-    b = _points(dst, "dst", 3)
-    if a.shape != b.shape:
-        raise ValueError(f"src and dst must have the same shape, got {a.shape} and {b.shape}")
-    if a.shape[0] < 2:
-        raise ValueError(f"src must hold at least 2 points, got {a.shape[0]}")
-    ca, cb = a.mean(axis=0), b.mean(axis=0)
-    a0, b0 = a - ca, b - cb
-    if not _rank_ok(a, 1):
-        raise ValueError("src points are all coincident: no rotation can be fitted")
-    if not _rank_ok(a, 2):
-        R = _line_rotation(a0, b0)
-    else:
-        H = a0.T @ b0
-        U, _, Vt = np.linalg.svd(H)
-        d = np.sign(np.linalg.det(Vt.T @ U.T))
-        D = np.diag([1.0, 1.0, d if d != 0 else 1.0])
-        R = Vt.T @ D @ U.T
-    t = cb - R @ ca
-    return R, t
-
-
-def _line_rotation(a0: np.ndarray, b0: np.ndarray) -> np.ndarray:
-    """Smallest rotation taking the direction of centred collinear points a0 to that of b0."""
-    u = np.linalg.svd(a0, full_matrices=False)[2][0]
-    s = a0 @ u
-    # the target direction: least squares b0 ~ s v, so v ~ b0^T s
-    v = b0.T @ s
-    nv = np.linalg.norm(v)
-    if nv == 0:
-        return np.eye(3)
-    v = v / nv
-    axis = np.cross(u, v)
-    sin, cos = np.linalg.norm(axis), float(np.dot(u, v))
-    if sin < 1e-15:
-        if cos > 0:
-            return np.eye(3)
-        # half turn about any axis perpendicular to u
-        perp = np.cross(u, np.eye(3)[int(np.argmin(np.abs(u)))])
-        perp /= np.linalg.norm(perp)
-        return 2.0 * np.outer(perp, perp) - np.eye(3)
-    return _rodrigues(axis / sin * np.arctan2(sin, cos))
-
-
-def stereo_pose(
-    uv_left, uv_right, model_keypoints, fx, fy, cx, cy, baseline
-) -> tuple[np.ndarray, np.ndarray]:
-    """KeyPose's pose from stereo keypoints: triangulate, then fit the model keypoints rigidly.
-
-    Args:
-        uv_left: (N, 2) keypoints in the left image.
-        uv_right: (N, 2) the same keypoints in the right image.
-        model_keypoints: (N, 3) the keypoints in the model frame (the baseline's units).
-        fx, fy, cx, cy: left camera intrinsics in pixels.
-        baseline: stereo baseline (> 0).
-
-    Returns:
-        (R (3, 3), t (3,)) float64, model to left camera: ``X_cam ~ R @ model_keypoints + t``.
-
-    Raises:
-        ValueError: as :func:`triangulate_stereo` and :func:`procrustes`, or when
-            ``model_keypoints`` does not hold one point per image keypoint.
-    """
-    pts = triangulate_stereo(uv_left, uv_right, fx, fy, cx, cy, baseline)
-    model = _points(model_keypoints, "model_keypoints", 3)
-    if model.shape[0] != pts.shape[0]:
-        raise ValueError(
-            f"model_keypoints must hold one point per image keypoint ({pts.shape[0]}), "
-            f"got {model.shape[0]}"
-        )
-    return procrustes(model, pts)
