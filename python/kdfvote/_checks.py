@@ -47,6 +47,7 @@ def _as_numpy(x: Any, name: str) -> np.ndarray:
 def _check_int(name: str, value: Any, minimum: int, maximum: int = 2**64 - 1) -> int:
     if isinstance(value, bool) or not isinstance(value, numbers.Integral):
         raise TypeError(f"{name}: expected an integer >= {minimum}, got {type(value).__name__}")
+    value = int(value)
     if value < minimum:
         raise ValueError(f"{name}: expected an integer >= {minimum}, got {value}")
     if value > maximum:  # the core takes 64-bit integers: say so instead of an OverflowError
@@ -60,9 +61,10 @@ def _check_positive(name: str, value: Any, allow_none: bool = False) -> float | 
         return None
     if isinstance(value, bool) or not isinstance(value, numbers.Real):
         raise TypeError(f"{name}: expected a number > 0, got {type(value).__name__}")
-    if not (value > 0 and math.isfinite(value)) and not (allow_none and value == math.inf):
+    number = float(value)
+    if not (number > 0 and math.isfinite(number)) and not (allow_none and number == math.inf):
         raise ValueError(f"{name}: expected a finite number > 0, got {value}")
-    return float(value)
+    return number
 
 
 def _check_numeric(name: str, dtype: np.dtype, *, allow_bool: bool = True) -> None:

@@ -614,8 +614,8 @@ def auc(errors, max_threshold: float = 100.0, *, method: str = "exact") -> float
     mpre = np.concatenate([[0.0], prec, [prec[-1]]])
     for i in range(1, prec.shape[0]):
         mpre[i] = max(mpre[i], mpre[i - 1])
-    i = np.where(mrec[1:] != mrec[:-1])[0] + 1
-    return float(np.sum((mrec[i] - mrec[i - 1]) * mpre[i]) / T)
+    steps = np.where(mrec[1:] != mrec[:-1])[0] + 1
+    return float(np.sum((mrec[steps] - mrec[steps - 1]) * mpre[steps]) / T)
 
 
 def _errors(errors) -> np.ndarray:

@@ -73,7 +73,7 @@ def _frame(a: np.ndarray, c: np.ndarray) -> np.ndarray:
     for v in (-c, np.array([0.0, -1.0, 0.0])):
         w = v - np.dot(v, a) * a
         n = np.linalg.norm(w)
-        if n > 1e-9 * max(np.linalg.norm(v), 1e-300):
+        if n > 1e-9 * max(float(np.linalg.norm(v)), 1e-300):
             return w / n
     w = np.cross(a, [1.0, 0.0, 0.0])  # a is along -y: any perpendicular
     return w / np.linalg.norm(w)

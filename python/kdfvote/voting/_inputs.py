@@ -68,10 +68,10 @@ class _VoteInputs:
     def result(self, keypoints, scores, counts, covariance) -> VoteResult:
         with np.errstate(divide="ignore", invalid="ignore"):
             ratio = np.where(counts > 0, scores / np.maximum(counts, 1), 0.0)
-        parts = (keypoints, scores, counts, ratio, covariance)
         if not self.batched:
-            parts = tuple(None if p is None else p[0] for p in parts)
-        return VoteResult(*parts)
+            keypoints, scores, counts, ratio = keypoints[0], scores[0], counts[0], ratio[0]
+            covariance = None if covariance is None else covariance[0]
+        return VoteResult(keypoints, scores, counts, ratio, covariance)
 
 
 def prepare_inputs(

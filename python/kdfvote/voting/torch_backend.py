@@ -180,8 +180,8 @@ def vote_torch(kdf: Any, mask: Any, **kwargs) -> VoteResult:
     if inp.refine:
         cov = np.full((tasks, 2, 2), np.nan)
         pts, rad = points.cpu().numpy(), radii.cpu().numpy()
-        for t in np.flatnonzero(enough):
-            n = counts[t]
+        for t in np.flatnonzero(enough).tolist():
+            n = int(counts[t])
             winners[t], cov[t] = refine_winner(winners[t], pts[t, :n], rad[t, :n], inp.threshold)
         cov = cov.reshape(b, k, 2, 2)
     return inp.result(
