@@ -11,19 +11,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
-from pathlib import Path
 
 import numpy as np
+from vote import RESULTS  # bench/vote.py (the script's folder is on sys.path)
 
 import kdfvote
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-from vote import RESULTS  # noqa: E402
-
-from kdfvote._io import atomic_write  # noqa: E402
-
-from scenes import blob, corrupt, disc, exact_field, stick  # noqa: E402
+from kdfvote._io import atomic_write
+from kdfvote.data.scenes import blob, corrupt, disc, exact_field, stick
 
 
 def scenes():

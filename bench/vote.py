@@ -28,11 +28,10 @@ import numpy as np
 
 import kdfvote
 from kdfvote._io import atomic_write
+from kdfvote.data.scenes import blob, corrupt, exact_field
 
 HERE = Path(__file__).resolve().parent
-sys.path.insert(0, str(HERE.parent / "tests"))
-sys.path.insert(0, str(HERE))
-from scenes import blob, corrupt, exact_field  # noqa: E402
+sys.path.insert(0, str(HERE))  # bench/torch_baseline.py
 
 RESULTS = HERE / "results"
 FULL = dict(n_voters=4096, n_triplets=1024)

@@ -6,8 +6,7 @@ import numpy as np
 import pytest
 
 import kdfvote
-
-from scenes import blob, corrupt, disc, exact_field, stick
+from kdfvote.data.scenes import blob, corrupt, disc, exact_field, stick
 
 H, W = 256, 256
 RNG = np.random.default_rng(1234)

@@ -9,8 +9,7 @@ import textwrap
 import numpy as np
 
 import kdfvote
-
-from scenes import blob, corrupt, exact_field
+from kdfvote.data.scenes import blob, corrupt, exact_field
 
 H, W = 96, 96
 

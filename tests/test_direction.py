@@ -5,9 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from kdfvote.data.scenes import disc
 from kdfvote.direction import direction_field, direction_vote
-
-from scenes import disc
 
 
 class TestDirectionField:

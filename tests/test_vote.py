@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 import kdfvote
+from kdfvote.data.scenes import corrupt, disc, exact_field
 from kdfvote.voting import prepare_inputs
 
 from conftest import require
-from scenes import corrupt, disc, exact_field
 
 H, W = 48, 64
 KPS = np.array([[20.5, 10.25], [70.0, -15.0], [31.0, 30.0]])

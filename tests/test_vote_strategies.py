@@ -8,9 +8,9 @@ import pytest
 
 import kdfvote
 from kdfvote import reference
+from kdfvote.data.scenes import blob, corrupt, disc, exact_field, stick
 
 from conftest import require
-from scenes import blob, corrupt, disc, exact_field, stick
 
 H, W = 64, 72
 

@@ -12,6 +12,8 @@ The functions ``render`` and ``augment`` share their submodule's name, so import
 - :mod:`kdfvote.data.tod` -- ``TODDataset``, ``parse_pbtxt``
 - :mod:`kdfvote.data.synth` -- ``SynthDataset``
 - :mod:`kdfvote.data.augment` -- ``crop_around``, ``photometric``, ``augment``
+- :mod:`kdfvote.data.scenes` -- ``exact_field``, ``corrupt``, ``disc``, ``stick``, ``blob``,
+  ``synthetic_scene`` (synthetic fields and masks, NumPy only)
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
-_SUBMODULES = ("render", "mesh", "toy", "bop", "tod", "synth", "augment")
+_SUBMODULES = ("render", "mesh", "toy", "bop", "tod", "synth", "augment", "scenes")
 
 _EXPORTS = {
     "render_batch": "render",
@@ -34,6 +36,7 @@ _EXPORTS = {
     "SynthDataset": "synth",
     "crop_around": "augment",
     "photometric": "augment",
+    "synthetic_scene": "scenes",
 }
 
 __all__ = sorted(set(_SUBMODULES) | set(_EXPORTS))
