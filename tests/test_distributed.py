@@ -24,6 +24,8 @@ require("torchvision")
 require("tqdm")
 
 import kdfvote.train as T  # noqa: E402
+import kdfvote.training.loop as L  # noqa: E402
+from kdfvote.training.dataset import EpochBatches  # noqa: E402
 
 SOURCE = '''
 import numpy as np
@@ -57,14 +59,15 @@ SCRIPT = (
 import json, os, sys
 import torch
 import kdfvote.train as T
+import kdfvote.training.loop as L
 
 cfg = T.TrainConfig(**json.loads(sys.argv[1]))
 saves = []
-_save = T.save_checkpoint
+_save = L.save_checkpoint
 def counting_save(*a, **k):
     saves.append(k.get("step"))
     return _save(*a, **k)
-T.save_checkpoint = counting_save
+L.save_checkpoint = counting_save
 
 def hook(step, model):
     if step == 0 and torch.distributed.get_rank() == 0:
@@ -190,14 +193,14 @@ def test_two_rank_gloo_run_equals_one_process_and_resumes_in_one(tmp_path):
 def test_batch_must_split_evenly_over_ranks(monkeypatch, tmp_path):
     # a world of 3 cannot split a global batch of 4: a clear error before any process group
     monkeypatch.setenv("WORLD_SIZE", "3")
-    monkeypatch.setattr(T, "_distributed", lambda device: (0, 3, device, False))
+    monkeypatch.setattr(L, "setup_distributed", lambda device: (0, 3, device, False))
     with pytest.raises(ValueError, match="batch_size: 4 must be a multiple of the world size 3"):
         T.train(T.TrainConfig(**_config(tmp_path / "x")), source=_tiny())
 
 
 def test_rank_slices_concatenate_to_the_global_batch():
-    one = list(T._EpochBatches(10, 4, seed=1, epoch=2))
-    parts = [list(T._EpochBatches(10, 4, seed=1, epoch=2, rank=r, world_size=2)) for r in (0, 1)]
+    one = list(EpochBatches(10, 4, seed=1, epoch=2))
+    parts = [list(EpochBatches(10, 4, seed=1, epoch=2, rank=r, world_size=2)) for r in (0, 1)]
     assert len(one) == 2
     for b, batch in enumerate(one):
         assert parts[0][b] + parts[1][b] == batch

@@ -80,4 +80,5 @@ class TestDemo:
         res = run_demo(seed=0, out=tmp_path / "demo.png")
         assert (tmp_path / "demo.png").stat().st_size > 1000
         assert res["add_mm"] < 0.1 * res["diameter_mm"]
-        assert "ADD" in capsys.readouterr().out
+        assert "ADD" in res["report"] and "correct at 10 %" in res["report"]
+        assert capsys.readouterr().out == ""  # library code prints nothing; the CLI prints it

@@ -119,15 +119,11 @@ def test_errors():
         SwabDataset(3)[1.5]
 
 
-def test_cli_writes_samples(tmp_path):
-    import argparse
-
+def test_cli_writes_samples(tmp_path, capsys):
     require("cv2")
-    from kdfvote.data import toy
+    from kdfvote.cli import main
 
-    p = argparse.ArgumentParser()
-    toy.add_arguments(p)
-    args = p.parse_args(["--n", "2", "--size", "64", "--out", str(tmp_path)])
-    assert toy.run(args) == 0
+    assert main(["toy", "--n", "2", "--size", "64", "--out", str(tmp_path), "--no-progress"]) == 0
+    assert "wrote 2 samples" in capsys.readouterr().out
     names = sorted(f.name for f in tmp_path.iterdir())
     assert names == ["000000.json", "000000.png", "000001.json", "000001.png"]

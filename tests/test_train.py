@@ -21,6 +21,7 @@ require("cv2")
 require("tqdm")
 
 import kdfvote.train as T  # noqa: E402
+import kdfvote.training.loop as L  # noqa: E402
 from kdfvote import kdf  # noqa: E402
 from kdfvote.model import KDFNet  # noqa: E402
 
@@ -146,18 +147,18 @@ class TestTrain:
         class Interrupted(Exception):
             pass
 
-        real_save = T.save_checkpoint
+        real_save = L.save_checkpoint  # what the loop calls
 
         def save_then_crash(*args, **kw):
             real_save(*args, **kw)
             if kw["step"] == 3:
                 raise Interrupted
 
-        monkeypatch.setattr(T, "save_checkpoint", save_then_crash)
+        monkeypatch.setattr(L, "save_checkpoint", save_then_crash)
         cfg = _config(tmp_path, "split", checkpoint_every=3)
         with pytest.raises(Interrupted):
             T.train(cfg, source=TinySource())
-        monkeypatch.setattr(T, "save_checkpoint", real_save)
+        monkeypatch.setattr(L, "save_checkpoint", real_save)
         cfg.resume = str(tmp_path / "split" / T.CHECKPOINT_NAME)
         resumed = T.train(cfg, source=TinySource())
 

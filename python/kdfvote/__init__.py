@@ -8,6 +8,7 @@ dependencies (torch, OpenCV, SciPy) only when imported.
 from __future__ import annotations
 
 import importlib
+import logging
 import os
 from typing import TYPE_CHECKING, Any
 
@@ -15,6 +16,10 @@ from . import _core
 from .voting import VoteResult, vote
 
 __version__: str = _core.__version__
+
+# Library modules log to ``logging.getLogger(__name__)`` under this logger and never print; an
+# application (the ``kdfvote`` command, say) attaches its own handlers.
+logging.getLogger(__name__).addHandler(logging.NullHandler())
 
 # Submodules importable as attributes (``kdfvote.geometry``) without importing them eagerly.
 _SUBMODULES = (
@@ -33,6 +38,7 @@ _SUBMODULES = (
     "pipeline",
     "toy_table",
     "train",
+    "training",
     "evaluate",
     "bop_files",
     "weights",

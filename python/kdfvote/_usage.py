@@ -1,24 +1,11 @@
-"""What library code needs of the command line without importing it: the usage-error type and
-the argument types shared by several commands' ``add_arguments``. :mod:`kdfvote.cli` prints a
-:class:`UsageError` as one line and exits with status 2."""
+"""The usage-error type library code raises for a bad command-line value, without importing the
+command line: :mod:`kdfvote.cli` prints a :class:`UsageError` as one line and exits with status
+2. (The argparse argument types live in :mod:`kdfvote.cli._args`.)"""
 
 from __future__ import annotations
 
-import argparse
-
-__all__ = ["UsageError", "positive_int"]
+__all__ = ["UsageError"]
 
 
 class UsageError(ValueError):
     """A bad command-line value: ``kdfvote`` prints it as one line and exits with status 2."""
-
-
-def positive_int(text: str) -> int:
-    """argparse type: an integer >= 1."""
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}")
-    return v

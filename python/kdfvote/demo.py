@@ -2,17 +2,21 @@
 
 No trained network is needed: the fields are the ground truth corrupted the way a network's are
 (Gaussian noise on every pixel, a fraction of wild outliers), so the demo shows what the vote and
-PnP recover from imperfect fields. ``kdfvote demo`` prints the keypoint and pose errors and writes
-a PNG; the end-to-end test runs the same scene.
+PnP recover from imperfect fields. :func:`run_demo` returns the keypoint and pose errors (and the
+report ``kdfvote demo --fields synthetic`` prints) and writes a PNG; the end-to-end test runs the
+same scene.
 """
 
 from __future__ import annotations
 
+import logging
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+log = logging.getLogger(__name__)
 
 #: LM-O's camera (BOP), 640 x 480.
 LMO_K = np.array([[572.4114, 0.0, 325.2611], [0.0, 573.57043, 242.04899], [0.0, 0.0, 1.0]])
@@ -94,28 +98,35 @@ def run_demo(
     outliers: float = 0.1,
     out: str | Path | None = "kdfvote-demo.png",
 ) -> dict:
-    """Run the demo, print a report, write the picture; returns the numbers."""
+    """Run the demo and write the picture; returns the numbers and the printed report.
+
+    Returns:
+        ``keypoint_error_median_px``, ``add_mm``, ``proj_px``, ``re_deg``, ``te_mm``,
+        ``diameter_mm``, ``seconds`` (vote + PnP), and ``report``: the text ``kdfvote demo
+        --fields synthetic`` prints (the scene, a table of true vs voted keypoints, the pose's
+        errors, the picture written).
+    """
     from . import metrics, viz
     from .pipeline import pose_from_fields
 
     s = make_scene(seed, sigma=sigma, outliers=outliers)
-    print(
+    lines = [
         f"scene: 640x480 render of a {s.diameter:.0f} mm object at {s.t[2]:.0f} mm, "
         f"{int(s.mask.sum())} object pixels; {len(s.keypoints_3d)} keypoints (8 FPS + centre); "
         f"fields with {sigma} px noise and {outliers:.0%} outliers"
-    )
+    ]
     t0 = time.perf_counter()
     pose = pose_from_fields(s.distances, s.mask, s.K, s.keypoints_3d, weighted=True, seed=seed)
     dt = time.perf_counter() - t0
     err = np.linalg.norm(pose.keypoints_2d - s.keypoints_2d, axis=1)
-    print(
+    lines.append(
         f"{'k':>3} {'true x':>8} {'true y':>8} {'voted x':>8} {'voted y':>8} {'err px':>7} "
         f"{'support':>8}"
     )
     for k in range(len(err)):
         tx, ty = s.keypoints_2d[k]
         vx, vy = pose.keypoints_2d[k]
-        print(
+        lines.append(
             f"{k:>3} {tx:8.2f} {ty:8.2f} {vx:8.2f} {vy:8.2f} {err[k]:7.3f} "
             f"{pose.inlier_ratio[k]:8.1%}"
         )
@@ -129,18 +140,20 @@ def run_demo(
         "seconds": dt,
     }
     ok = res["add_mm"] < 0.1 * s.diameter
-    print(
+    lines.append(
         f"pose: ADD {res['add_mm']:.2f} mm ({res['add_mm'] / s.diameter:.1%} of the diameter: "
         f"{'correct' if ok else 'wrong'} at 10 %), 2D projection {res['proj_px']:.2f} px, "
         f"rotation {res['re_deg']:.2f} deg, translation {res['te_mm']:.2f} mm"
     )
-    print(f"vote + PnP took {1e3 * dt:.0f} ms")
+    lines.append(f"vote + PnP took {1e3 * dt:.0f} ms")
     if out is not None:
         path = viz.save_png(out, _picture(s, pose))
-        print(
+        lines.append(
             f"wrote {path} (left: true box white, estimate green, keypoints voted vs true; "
             f"right: keypoint 0's field with its iso-distance rings)"
         )
+    log.debug("demo scene %d: ADD %.2f mm", seed, res["add_mm"])
+    res["report"] = "\n".join(lines)
     return res
 
 

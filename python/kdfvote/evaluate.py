@@ -1,7 +1,7 @@
 """Evaluate pose estimators on a BOP dataset: ADD(-S), 2D projection, AUC; BOP results CSV.
 
-``kdfvote eval [CHECKPOINT...] --bop ROOT`` scores the instances of a BOP split (or exactly those
-of ``--targets test_targets_bop19.json``) and writes:
+``kdfvote eval [CHECKPOINT...] --bop ROOT`` (:mod:`kdfvote.cli.eval`) scores the instances of a
+BOP split (or exactly those of ``--targets test_targets_bop19.json``) and writes:
 
 - the paper's Occlusion LINEMOD table (``kdfvote.report``) as Markdown and JSON (``--out``), its
   caption saying which fields and which boxes were used;
@@ -35,21 +35,16 @@ The CSV's ``score`` is the vote's support: the mean inlier ratio of the keypoint
 
 from __future__ import annotations
 
-import argparse
-import json
 import math
-import os
 import time
 from collections import defaultdict
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import replace
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from . import metrics
-from ._io import atomic_write
 from .bop_files import (  # re-exported: kdfvote.evaluate's public names
     BOP_CSV_HEADER,
     check_bop_csv,
@@ -58,7 +53,9 @@ from .bop_files import (  # re-exported: kdfvote.evaluate's public names
     read_bop_csv,
     write_bop_csv,
 )
-from .report import LMO_OBJECTS, build_report, to_markdown, write_report
+
+# importable from here as before the command moved to kdfvote.cli.eval
+from .report import LMO_OBJECTS, build_report, to_markdown, write_report  # noqa: F401
 
 __all__ = [
     "BOP_CSV_HEADER",
@@ -511,244 +508,3 @@ def summarize(
         vals = [v[k] for v in out.values() if v[k] is not None]
         mean[k] = float(np.mean(vals)) if vals else None
     return {"objects": out, "mean": mean, "settings": dict(settings or {})}
-
-
-# ------------------------------------------------------------------------------------------ CLI
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument(
-        "checkpoints",
-        nargs="*",
-        help="one checkpoint (or exported .onnx model) per "
-        "object (its name or obj_id is read from the checkpoint, or give OBJ_ID=PATH); "
-        "not needed with --fields gt|noisy",
-    )
-    p.add_argument("--bop", required=True, help="BOP dataset root (with models/ and the split)")
-    p.add_argument("--split", default="test")
-    p.add_argument(
-        "--targets",
-        default=None,
-        help="BOP targets file (e.g. ROOT/test_targets_bop19.json): exactly those instances",
-    )
-    p.add_argument(
-        "--fields",
-        choices=FIELD_SOURCES,
-        default="model",
-        help="model: the checkpoints; gt: GT fields voted over the visible masks (no "
-        "checkpoint); noisy: GT fields + noise (--noise-sigma, --noise-outliers)",
-    )
-    p.add_argument(
-        "--boxes",
-        choices=["gt", "none"],
-        default="gt",
-        help="--fields model: the annotation's boxes (oracle) or the whole image; "
-        "--detections overrides",
-    )
-    p.add_argument(
-        "--detections",
-        default=None,
-        help="BOP default-detections JSON (best detection per image and object)",
-    )
-    p.add_argument(
-        "--all-detections",
-        action="store_true",
-        help="with --detections: every detection, not only the best (multi-instance)",
-    )
-    p.add_argument("--obj-ids", default=None, help="comma-separated objects to evaluate")
-    p.add_argument("--noise-sigma", type=float, default=1.0, help="--fields noisy: px")
-    p.add_argument(
-        "--noise-outliers",
-        type=float,
-        default=0.1,
-        help="--fields noisy: fraction of uniform outliers",
-    )
-    from ._usage import positive_int
-
-    p.add_argument(
-        "--limit", type=positive_int, default=None, help="instances per object at most (>= 1)"
-    )
-    p.add_argument("--out", default="eval/lmo", help="report path stem (.md, .json, .records.json)")
-    p.add_argument("--csv", default=None, help="BOP results CSV to write")
-    p.add_argument("--json", default=None, help="summary JSON to write (objects, mean, settings)")
-    p.add_argument("--workers", type=int, default=0, help="DataLoader workers loading frames")
-    p.add_argument("--batch-frames", type=int, default=4, help="frames per network batch")
-    p.add_argument("--device", default="cpu", help="cpu, cuda (under torchrun: cuda:LOCAL_RANK)")
-    p.add_argument("--no-progress", action="store_true")
-
-
-def _obj_id(spec: str, meta: dict) -> tuple[int, str]:
-    if "=" in spec:
-        obj, path = spec.split("=", 1)
-        return int(obj), path
-    name = (meta.get("object") or {}).get("name")
-    by_name = {v: k for k, v in LMO_OBJECTS.items()}
-    if name in by_name:
-        return by_name[name], spec
-    if isinstance(name, str) and name.removeprefix("obj_").isdigit():
-        return int(name.removeprefix("obj_")), spec
-    from ._usage import UsageError
-
-    raise UsageError(f"{spec}: cannot tell which object it is for; pass OBJ_ID={spec}")
-
-
-def _dist() -> tuple[int, int, int]:
-    """(rank, world_size, local_rank) from torchrun's environment (0, 1, 0 without it)."""
-    world = int(os.environ.get("WORLD_SIZE", "1"))
-    return int(os.environ.get("RANK", "0")), world, int(os.environ.get("LOCAL_RANK", "0"))
-
-
-def run(args: argparse.Namespace) -> int:
-    from .data.bop import BOPDataset
-
-    rank, world, local_rank = _dist()
-    pg = False
-    if world > 1:
-        import torch.distributed as dist
-
-        if not dist.is_initialized():
-            dist.init_process_group("gloo")  # CPU collectives: barrier and gather of records
-            pg = True
-    device = args.device
-    if world > 1 and device.startswith("cuda") and ":" not in device:
-        device = f"cuda:{local_rank}"
-    boxes = "detections" if args.detections else args.boxes
-    if args.fields == "model" and not args.checkpoints:
-        raise SystemExit("kdfvote eval: --fields model needs checkpoints (or use --fields gt)")
-    estimators, kp3d = {}, {}
-    if args.checkpoints:
-        from .checkpoint import load_checkpoint
-        from .pipeline import PoseEstimator
-
-        for spec in args.checkpoints:
-            path = spec.split("=", 1)[-1]
-            onnx = path.endswith(".onnx")  # an exported model, run by onnxruntime
-            if onnx:
-                from .export import OnnxKDFNet
-
-                net = OnnxKDFNet(path)
-                meta = net.checkpoint_meta
-            else:
-                meta = load_checkpoint(path)
-            obj, path = _obj_id(spec, meta)
-            if args.fields == "model":
-                estimators[obj] = (
-                    PoseEstimator(net)
-                    if onnx
-                    else PoseEstimator.from_checkpoint(path, device=device)
-                )
-            elif (meta.get("object") or {}).get("keypoints_3d") is not None:
-                kp3d[obj] = np.asarray(meta["object"]["keypoints_3d"], dtype=np.float64)
-    obj_ids = None
-    if args.obj_ids:
-        try:
-            obj_ids = [int(v) for v in args.obj_ids.split(",")]
-        except ValueError:
-            raise SystemExit(
-                f"--obj-ids: expected comma-separated ints, got {args.obj_ids!r}"
-            ) from None
-    elif args.fields == "model" or kp3d:
-        obj_ids = sorted(estimators or kp3d)
-    ds = BOPDataset(
-        args.bop,
-        split=args.split,
-        obj_ids=obj_ids,
-        targets=args.targets,
-        masks=args.fields != "model",
-    )
-    detections = None
-    if args.detections:
-        detections = load_detections(args.detections, best_only=not args.all_detections)
-    rows: list[dict[str, Any]] = []
-    t0 = time.perf_counter()
-    records = evaluate(
-        estimators,
-        ds,
-        limit=args.limit,
-        progress=not args.no_progress,
-        fields=args.fields,
-        boxes=boxes,
-        detections=detections,
-        keypoints_3d=kp3d,
-        obj_ids=obj_ids,
-        noise_sigma=args.noise_sigma,
-        noise_outliers=args.noise_outliers,
-        num_workers=args.workers,
-        batch_frames=args.batch_frames,
-        rank=rank,
-        world_size=world,
-        estimates=rows,
-    )
-    elapsed = time.perf_counter() - t0
-    if args.csv:
-        shard = f"{args.csv}.rank{rank}-of-{world}" if world > 1 else args.csv
-        write_bop_csv(shard, rows)
-    if world > 1:
-        import torch.distributed as dist
-
-        gathered = [None] * world if rank == 0 else None
-        dist.gather_object(records, gathered, dst=0)
-        dist.barrier()  # every shard CSV is written
-        if rank == 0:
-            records = [r for part in gathered for r in part]
-            if args.csv:
-                shards = [f"{args.csv}.rank{r}-of-{world}" for r in range(world)]
-                merge_bop_csv(shards, args.csv)
-                for s in shards:
-                    os.unlink(s)
-        if pg:
-            dist.destroy_process_group()
-        if rank != 0:
-            return 0
-    records.sort(key=lambda r: (r["scene_id"], r["im_id"], r["obj_id"], r.get("gt_id", 0)))
-    objects = sorted({int(r["obj_id"]) for r in records} | set(obj_ids or []))
-    box_label = {
-        "gt": "oracle boxes (GT bbox_visib)",
-        "none": "no boxes (whole image)",
-        "detections": f"detections {Path(args.detections).name}" if args.detections else "",
-    }[boxes]
-    if args.fields != "model":
-        box_label = "no boxes (GT fields voted over the visible masks)"
-    fields_label = {
-        "model": "network fields",
-        "gt": "ground-truth fields",
-        "noisy": f"ground-truth fields + noise (sigma {args.noise_sigma} px, "
-        f"{args.noise_outliers:.0%} outliers)",
-    }[args.fields]
-    title = f"{args.split}: {fields_label}; {box_label}"
-    rep = build_report(records, objects=objects, title=title)
-    md, js = write_report(rep, args.out)
-    out = Path(args.out).with_name(Path(args.out).name + ".records.json")
-    atomic_write(out, json.dumps(records))
-    wrote = [str(md), str(js), str(out)]
-    if args.json:
-        settings = {
-            "fields": args.fields,
-            "boxes": boxes if args.fields == "model" else None,
-            "box_label": box_label,
-            "detections": args.detections,
-            "targets": args.targets,
-            "bop": str(args.bop),
-            "split": args.split,
-            "checkpoints": list(args.checkpoints),
-            "limit": args.limit,
-            "noise_sigma": args.noise_sigma if args.fields == "noisy" else None,
-            "noise_outliers": args.noise_outliers if args.fields == "noisy" else None,
-            "world_size": world,
-            "workers": args.workers,
-            "device": args.device,
-            "n_failed": sum(1 for r in records if "error" in r),
-            "elapsed_s": elapsed,
-            "units": "accuracies and AUC in percent; AUC of ADD(-S) up to 100 mm",
-        }
-        atomic_write(
-            args.json,
-            json.dumps(summarize(records, objects, settings), indent=2, allow_nan=False) + "\n",
-        )
-        wrote.append(args.json)
-    if args.csv:
-        ok, msg = check_bop_csv(args.csv)
-        if not ok:
-            raise SystemExit(f"--csv: {args.csv} fails bop_toolkit's check: {msg}")
-        wrote.append(args.csv)
-    print(to_markdown(rep))
-    print(f"wrote {', '.join(wrote)}")
-    return 0

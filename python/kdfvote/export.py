@@ -16,7 +16,6 @@ checkpoint's size): it loads wherever a checkpoint does (``PoseEstimator.from_ch
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import tempfile
@@ -236,32 +235,3 @@ class OnnxKDFNet:
             return Prediction(None, mask, None, v.reshape(n, self.num_keypoints, 2, h, w))
         t = np.ascontiguousarray(out["kdf"], dtype=np.float32)
         return Prediction(_kdf.decode(t, r), mask, t)
-
-
-# ------------------------------------------------------------------------------------------ CLI
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("checkpoint", help="a kdfvote checkpoint (.pt)")
-    p.add_argument("--onnx", default=None, help="write an ONNX model (dynamic batch and size)")
-    p.add_argument(
-        "--weights-only",
-        default=None,
-        help="write a compact float16 weights file without optimizer states",
-    )
-    p.add_argument(
-        "--int8",
-        action="store_true",
-        help="with --weights-only: large tensors as per-channel int8 (smaller)",
-    )
-    p.add_argument("--opset", type=int, default=17)
-
-
-def run(args: argparse.Namespace) -> int:
-    if not args.onnx and not args.weights_only:
-        raise SystemExit("kdfvote export: give --onnx OUT.onnx and/or --weights-only OUT.pt")
-    if args.onnx:
-        path = export_onnx(args.checkpoint, args.onnx, opset=args.opset)
-        print(f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB)")
-    if args.weights_only:
-        path = export_weights(args.checkpoint, args.weights_only, int8=args.int8)
-        print(f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB)")
-    return 0

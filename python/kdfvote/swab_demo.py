@@ -91,15 +91,18 @@ def run_swab_demo(
     estimator=None,
     progress: bool = True,
 ) -> dict[str, Any]:
-    """Run the demo on ``n`` scenes; print per-scene and mean errors; write PNGs to ``out``.
+    """Run the demo on ``n`` scenes: per-scene and mean errors; PNGs written to ``out``.
 
     Args:
         n: scenes (>= 1). seed: their seed.
         out: folder for ``scene_<i>.png`` (created); None writes no pictures.
         estimator: a :class:`kdfvote.pipeline.PoseEstimator` (default: the shipped swab model).
+        progress: a tqdm bar over the scenes.
 
     Returns:
-        ``{"scenes": [per-scene errors], "mean": {...}, "pictures": [paths]}``.
+        ``{"scenes": [per-scene errors], "mean": {...}, "pictures": [paths], "report": text}``;
+        ``report`` is the table ``kdfvote demo`` prints (one row per scene, the mean, the
+        pictures written).
     """
     import time
 
@@ -117,11 +120,11 @@ def run_swab_demo(
     if folder is not None:
         folder.mkdir(parents=True, exist_ok=True)
     scenes, pictures = [], []
-    print(
+    lines = [
         f"{len(ds)} held-out swab scenes (seed {seed}, 256 x 256), image -> network -> vote "
-        f"-> {est.solver} pose:"
-    )
-    print(f"{'scene':>5} {'2D proj px':>11} {'kp median px':>13} {'kp max px':>10} {'ms':>6}")
+        f"-> {est.solver} pose:",
+        f"{'scene':>5} {'2D proj px':>11} {'kp median px':>13} {'kp max px':>10} {'ms':>6}",
+    ]
     for i, item in enumerate(
         tqdm(ds, total=len(ds), desc="demo", disable=not progress, leave=False)
     ):
@@ -130,17 +133,18 @@ def run_swab_demo(
             pred, view = est.predict(item["image"], item["K"])
             pose = est.pose_from_prediction(pred, 0, view)
         except ValueError as e:
-            print(f"{i:>5} no pose: {e}")
+            lines.append(f"{i:>5} no pose: {e}")
             scenes.append({"error": str(e)})
             continue
         ms = 1e3 * (time.perf_counter() - t0)
         err = scene_errors(pose, item, ds.mesh.vertices, ds.keypoints_3d)
         err["ms"] = ms
         scenes.append(err)
-        print(
+        lines.append(
             f"{i:>5} {err['proj_px']:11.2f} {err['keypoint_px_median']:13.2f} "
             f"{err['keypoint_px_max']:10.2f} {ms:6.0f}"
         )
+        log.debug("demo scene %d: 2D projection %.2f px", i, err["proj_px"])
         if folder is not None:
             path = viz.save_png(
                 folder / f"scene_{i}.png",
@@ -150,15 +154,15 @@ def run_swab_demo(
     ok = [s for s in scenes if "error" not in s]
     mean = {k: float(np.mean([s[k] for s in ok])) for k in ok[0]} if ok else {}
     if ok:
-        print(
+        lines.append(
             f" mean {mean['proj_px']:11.2f} {mean['keypoint_px_median']:13.2f} "
             f"{mean['keypoint_px_max']:10.2f} {mean['ms']:6.0f}   ({len(ok)}/{len(scenes)} "
             "scenes with a pose)"
         )
     if pictures:
-        print(
+        lines.append(
             f"wrote {len(pictures)} pictures to {folder}/ (image | keypoint 0: true field | "
             "predicted field | keypoints voted (dots) vs true (rings) | pose true (white) vs "
             "estimated (green))"
         )
-    return {"scenes": scenes, "mean": mean, "pictures": pictures}
+    return {"scenes": scenes, "mean": mean, "pictures": pictures, "report": "\n".join(lines)}

@@ -1,0 +1,34 @@
+"""What several commands' parsers share: the parser class and argument types."""
+
+from __future__ import annotations
+
+import argparse
+
+from .._usage import UsageError
+
+__all__ = ["Parser", "add_no_progress", "positive_int"]
+
+
+class Parser(argparse.ArgumentParser):
+    """argparse with its errors raised as :class:`UsageError` (printed as one line by
+    :func:`kdfvote.cli.main`, exit status 2) instead of argparse's usage text and exit."""
+
+    def error(self, message: str):  # type: ignore[override]
+        command = self.prog.removeprefix("kdfvote").strip()
+        raise UsageError(f"{command}: {message}" if command else message)
+
+
+def positive_int(text: str) -> int:
+    """argparse type: an integer >= 1."""
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}")
+    return v
+
+
+def add_no_progress(p: argparse.ArgumentParser) -> None:
+    """``--no-progress``: no progress bar (``args.progress`` False); every long command has it."""
+    p.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bar")

@@ -1,0 +1,282 @@
+"""The configuration of a training run: :class:`TrainConfig` and its validation.
+
+:meth:`TrainConfig.validate` checks every field (types, ranges, choices, files that must exist)
+before :func:`kdfvote.training.train` touches any file, so a bad setting fails before a run's
+folder is written to. A config is stored in its checkpoints as a plain dict (``to_dict``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+
+from ..losses import DEFAULT_E
+from ..model import BACKBONES, FIELDS
+
+__all__ = ["CHECKPOINT_NAME", "LOG_NAME", "MACHINE_KEYS", "TrainConfig", "check_config"]
+
+#: The run's checkpoint and JSONL metrics log, in ``TrainConfig.out_dir``.
+CHECKPOINT_NAME = "checkpoint.pt"
+LOG_NAME = "metrics.jsonl"
+
+#: Settings of the machine rather than of the run: ``kdfvote train --resume`` does not take them
+#: from the checkpoint.
+MACHINE_KEYS = ("device", "num_workers", "progress", "num_threads", "overwrite")
+
+
+@dataclass
+class TrainConfig:
+    """Every hyperparameter of a training run (stored in its checkpoints).
+
+    Attributes:
+        out_dir: folder for ``checkpoint.pt``, ``metrics.jsonl`` and ``config.json``.
+        dataset: "toy" (``kdfvote.data.toy.SwabDataset``) or "bop" (``kdfvote.data.synth``);
+            ignored when :func:`train` gets a ``source``.
+        dataset_size: number of toy / synthetic images.
+        data_root: BOP root folder (dataset "bop").
+        obj_id: BOP object id (dataset "bop").
+        fps_keypoints: dataset "bop": farthest-point-sampled keypoints on the model; K is this
+            plus one (the bounding-box centre), 9 by default as in PVNet and the paper.
+        scene_size: dataset "toy": side of the rendered scenes in pixels (None: ``input_size``).
+        field: "distance" (KDFNet's fields, soft-L1) or "direction" (PVNet's unit vectors,
+            smooth-L1 over the object's pixels), ``kdfvote.model.FIELDS``.
+        crop: "object" (``crop_around``: the object's box scaled to ``input_size``) or "window"
+            (``random_window``: an ``input_size`` window at the scene's own pixel scale, for a
+            network that then runs on whole scenes larger than its training crops).
+        backbone: ResNet encoder, one of ``kdfvote.model.BACKBONES``.
+        pretrained: local torchvision ResNet state dict or kdfvote checkpoint to start from.
+        input_size: side of the square training crops in pixels.
+        r: r of t = log(D / r); None gives ``kdf.radius_for_size(input_size, input_size)``.
+        epochs: passes over the data (used when ``max_steps`` is None).
+        max_steps: total optimisation steps; overrides ``epochs``.
+        batch_size: images per step (the last incomplete batch of an epoch is dropped).
+        lr: peak learning rate of AdamW.
+        weight_decay: AdamW decoupled weight decay (not applied to biases and BatchNorm).
+        warmup_steps: linear warm-up from 0 to ``lr``, then cosine decay to ``lr * min_lr_ratio``.
+        min_lr_ratio: final learning rate as a fraction of ``lr``.
+        grad_clip: clip the global gradient norm to this (None: no clipping).
+        e: soft-L1 threshold of the KDF loss (units of t).
+        max_distance: train the KDF only on elements within this many pixels of the keypoint
+            (the paper's 64); None trains on all elements.
+        beyond_weight: with ``max_distance``, weight of the hinge that keeps predictions beyond
+            the limit at or above it (``distance_limited_kdf_loss(beyond=...)``), so that the
+            vote's ``max_distance`` filter drops those pixels; 0 is the paper's plain loss.
+        mask_weight: weight of the mask loss.
+        dice_weight: weight of the dice term of the mask loss.
+        symmetry_perms: (P, K) keypoint permutations for an object with discrete symmetries (the
+            identity is added if missing); None: no symmetry (or the source's ``symmetry_perms``).
+        augment: random crops and photometric augmentation.
+        num_workers: DataLoader worker processes (forked on Linux).
+        log_every: write a metrics line every this many steps (and at the last step).
+        checkpoint_every: write the checkpoint every this many steps (and at the end); 0: only at
+            the end.
+        resume: checkpoint to resume from (continues its run: step, optimizer, schedule).
+        overwrite: replace a run already in ``out_dir`` (its checkpoint, log and config are
+            removed first); without it (and without ``resume``) such a folder is refused.
+        device: "auto" (CUDA if available), "cpu", "cuda", "cuda:1", ...
+        amp: mixed precision: on CUDA autocast float16 + GradScaler; on the CPU bfloat16
+            autocast where the CPU has native bf16 (``kdfvote.model.cpu_bf16``), else float32.
+            Losses and the optimiser are float32 either way.
+        num_threads: torch intra-op threads (None: torch's default).
+        deterministic: on CUDA, deterministic cuDNN kernels instead of autotuned ones.
+        seed: seeds everything (see :mod:`kdfvote.training`).
+        progress: show a tqdm progress bar.
+        sync_bn: under torchrun, synchronise BatchNorm statistics over the ranks (so a step on N
+            ranks is the single-process step on the whole batch); False keeps per-rank
+            statistics (less communication).
+    """
+
+    out_dir: str = "runs/kdfnet"
+    dataset: str = "toy"
+    dataset_size: int = 2000
+    data_root: str | None = None
+    obj_id: int | None = None
+    fps_keypoints: int = 8
+    scene_size: int | None = None
+    field: str = "distance"
+    crop: str = "object"
+    backbone: str = "resnet18"
+    pretrained: str | None = None
+    input_size: int = 256
+    r: float | None = None
+    epochs: int = 20
+    max_steps: int | None = None
+    batch_size: int = 8
+    lr: float = 1e-3
+    weight_decay: float = 1e-4
+    warmup_steps: int = 500
+    min_lr_ratio: float = 0.01
+    grad_clip: float | None = 10.0
+    e: float = DEFAULT_E
+    max_distance: float | None = 64.0
+    beyond_weight: float = 1.0
+    mask_weight: float = 1.0
+    dice_weight: float = 0.0
+    symmetry_perms: list[list[int]] | None = None
+    augment: bool = True
+    num_workers: int = 2
+    log_every: int = 10
+    checkpoint_every: int = 1000
+    resume: str | None = None
+    overwrite: bool = False
+    device: str = "auto"
+    amp: bool = True
+    num_threads: int | None = None
+    deterministic: bool = False
+    seed: int = 0
+    progress: bool = True
+    sync_bn: bool = True
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    def validate(self) -> TrainConfig:
+        """Check every field (types, ranges, choices, files that must exist); returns self.
+
+        :func:`train` calls it before it touches any file, so a bad setting fails before a run's
+        folder is written to.
+
+        Raises:
+            TypeError, ValueError: naming the field at fault.
+        """
+        check_config(self)
+        return self
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> TrainConfig:
+        names = {f.name for f in dataclasses.fields(cls)}
+        return cls(**{k: v for k, v in d.items() if k in names})
+
+
+def _is_int(v: Any) -> bool:
+    return isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_))
+
+
+def _is_real(v: Any) -> bool:
+    return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(
+        v, (bool, np.bool_)
+    )
+
+
+def _want_int(
+    c: TrainConfig, name: str, lo: int, hi: int | None = None, optional: bool = False
+) -> None:
+    v = getattr(c, name)
+    if v is None and optional:
+        return
+    rng = f">= {lo}" if hi is None else f"in [{lo}, {hi}]"
+    if not _is_int(v):
+        raise TypeError(f"{name}: expected an integer {rng}, got {v!r}")
+    if v < lo or (hi is not None and v > hi):
+        raise ValueError(f"{name}: expected an integer {rng}, got {v}")
+
+
+def _want_real(
+    c: TrainConfig,
+    name: str,
+    *,
+    lo: float = 0.0,
+    lo_open: bool = True,
+    hi: float | None = None,
+    optional: bool = False,
+) -> None:
+    v = getattr(c, name)
+    if v is None and optional:
+        return
+    bound = (f"> {lo}" if lo_open else f">= {lo}") + ("" if hi is None else f" and <= {hi}")
+    if not _is_real(v):
+        raise TypeError(f"{name}: expected a finite number {bound}, got {v!r}")
+    ok = math.isfinite(v) and (v > lo if lo_open else v >= lo) and (hi is None or v <= hi)
+    if not ok:
+        raise ValueError(f"{name}: expected a finite number {bound}, got {v}")
+
+
+def _want_choice(c: TrainConfig, name: str, choices: Sequence[str]) -> None:
+    v = getattr(c, name)
+    if v not in choices:
+        raise ValueError(f"{name}: expected one of {sorted(choices)}, got {v!r}")
+
+
+def check_config(c: TrainConfig, *, need_data: bool = True) -> None:
+    """Every check of :meth:`TrainConfig.validate` (no file is touched); ``need_data=False``
+    skips those of the dataset's own files (:func:`kdfvote.training.train` was given a
+    ``source``)."""
+    _check_data(c, need_data)
+    _check_model_and_optimiser(c)
+    _check_run(c)
+
+
+def _check_data(c: TrainConfig, need_data: bool) -> None:
+    if not isinstance(c.out_dir, (str, os.PathLike)) or not os.fspath(c.out_dir):
+        raise ValueError(f"out_dir: expected a folder path, got {c.out_dir!r}")
+    _want_choice(c, "dataset", ("toy", "bop"))
+    _want_int(c, "dataset_size", 1)
+    if c.dataset == "bop" and need_data:
+        if c.data_root is None or c.obj_id is None:
+            raise ValueError("dataset 'bop': set data_root (--data-root) and obj_id (--obj-id)")
+        if not os.path.isdir(c.data_root):
+            raise ValueError(f"data_root: no such folder: {c.data_root}")
+    _want_int(c, "obj_id", 0, optional=True)
+    _want_int(c, "fps_keypoints", 3)
+    _want_int(c, "scene_size", 16, 16384, optional=True)
+
+
+def _check_model_and_optimiser(c: TrainConfig) -> None:
+    _want_choice(c, "field", tuple(FIELDS))
+    _want_choice(c, "crop", ("object", "window"))
+    _want_choice(c, "backbone", tuple(BACKBONES))
+    for name in ("pretrained", "resume"):
+        v = getattr(c, name)
+        if v is not None and not (isinstance(v, (str, os.PathLike)) and os.path.isfile(v)):
+            raise ValueError(f"{name}: no such file: {v!r}")
+    _want_int(c, "input_size", 16, 16384)
+    _want_real(c, "r", optional=True)
+    _want_int(c, "epochs", 1)
+    _want_int(c, "max_steps", 1, optional=True)
+    _want_int(c, "batch_size", 1)
+    _want_real(c, "lr")
+    _want_real(c, "weight_decay", lo_open=False)
+    _want_int(c, "warmup_steps", 0)
+    _want_real(c, "min_lr_ratio", lo_open=False, hi=1.0)
+    _want_real(c, "grad_clip", optional=True)
+    _want_real(c, "e")
+    _want_real(c, "max_distance", optional=True)
+    _want_real(c, "mask_weight", lo_open=False)
+    _want_real(c, "dice_weight", lo_open=False)
+    perms = c.symmetry_perms
+    if perms is not None and not (
+        isinstance(perms, (list, tuple))
+        and perms
+        and all(isinstance(row, (list, tuple)) and all(_is_int(v) for v in row) for row in perms)
+    ):
+        raise ValueError(
+            f"symmetry_perms: expected a list of permutations (lists of ints), got {perms!r}"
+        )
+
+
+def _check_run(c: TrainConfig) -> None:
+    """Logging, checkpoints, the machine's settings, the seed."""
+    _want_int(c, "num_workers", 0, 256)
+    _want_int(c, "log_every", 1)
+    _want_int(c, "checkpoint_every", 0)
+    _want_int(c, "num_threads", 1, 4096, optional=True)
+    _want_int(c, "seed", 0, 2**63 - 1)
+    for name in ("augment", "overwrite", "amp", "deterministic", "progress"):
+        if not isinstance(getattr(c, name), (bool, np.bool_)):
+            raise TypeError(f"{name}: expected a bool, got {getattr(c, name)!r}")
+    if not isinstance(c.device, str):
+        raise TypeError(f"device: expected a str, got {c.device!r}")
+    if c.device != "auto":
+        try:
+            dev = torch.device(c.device)
+        except (RuntimeError, ValueError) as e:
+            raise ValueError(f"device: expected auto, cpu, cuda or cuda:N, got {c.device!r}") from e
+        if dev.type == "cuda" and not torch.cuda.is_available():
+            raise ValueError(f"device: {c.device!r} asked for, but CUDA is not available")
