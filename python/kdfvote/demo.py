@@ -13,6 +13,7 @@ import logging
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -130,7 +131,7 @@ def run_demo(
             f"{k:>3} {tx:8.2f} {ty:8.2f} {vx:8.2f} {vy:8.2f} {err[k]:7.3f} "
             f"{pose.inlier_ratio[k]:8.1%}"
         )
-    res = {
+    res: dict[str, Any] = {
         "keypoint_error_median_px": float(np.median(err)),
         "add_mm": float(metrics.add(pose.R, pose.t, s.R, s.t, s.points)),
         "proj_px": float(metrics.proj(pose.R, pose.t, s.R, s.t, s.K, s.points)),

@@ -40,7 +40,7 @@ import time
 from collections import defaultdict
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import replace
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -130,7 +130,8 @@ class _Frames:
     def __getitem__(self, j: int) -> dict[str, Any]:
         (scene_id, im_id), idx = self.groups[j]
         t0 = time.perf_counter()
-        insts, frame = [], None
+        insts: list[dict[str, Any]] = []
+        frame: dict[str, Any] = {}
         for i in idx:
             try:
                 it = self.dataset[i]
@@ -161,7 +162,7 @@ def _as_list(batch):
     return batch
 
 
-def _gt_pose(inst, K, kp3d, fields: str, noise: tuple[float, float], seed: int, vote_kw):
+def _gt_pose(inst, K, kp3d, fields: str, noise: tuple[float, float], seed: list[int], vote_kw):
     """Vote GT (or noisy GT) fields over the instance's visible mask and solve PnP."""
     from . import kdf
     from .geometry import project
@@ -275,7 +276,7 @@ def evaluate(
 
     wanted = None if obj_ids is None else {int(o) for o in obj_ids}
     if wanted is None and fields == "model":
-        wanted = {int(o) for o in estimators}
+        wanted = {int(o) for o in estimators or {}}
     # select the instances (limit per object), grouped by frame in the dataset's order
     counts: dict[int, int] = defaultdict(int)
     groups: dict[tuple[int, int], list[int]] = {}
@@ -302,7 +303,7 @@ def evaluate(
         from torch.utils.data import DataLoader
 
         loader: Iterable[list[dict]] = DataLoader(
-            frames,
+            cast(Any, frames),  # a map-style dataset; torch's stubs want a Dataset subclass
             batch_size=max(1, batch_frames),
             num_workers=num_workers,
             collate_fn=_as_list,
@@ -317,7 +318,7 @@ def evaluate(
     records: list[dict[str, Any]] = []
     bar = tqdm(total=len(frames), disable=not progress or rank != 0, desc="eval", unit="image")
     for batch in loader:
-        jobs = []  # (frame, obj_id, roi, inst or None, det)
+        jobs: list[tuple[Any, ...]] = []  # (frame, obj_id, roi, inst or None, det)
         for fr in batch:
             if "error" in fr:
                 for i in fr["indices"]:
@@ -347,7 +348,7 @@ def evaluate(
                     if boxes == "none":
                         jobs.append((fr, obj, None, None, None))
                         continue
-                    dets = detections.get((fr["scene_id"], fr["im_id"], obj), [])
+                    dets = (detections or {}).get((fr["scene_id"], fr["im_id"], obj), [])
                     for det in dets:
                         jobs.append((fr, obj, det["bbox"], None, det))
                         fr["det_time"] = max(fr["det_time"], det["time"])
@@ -356,7 +357,7 @@ def evaluate(
             for job in jobs:
                 by_obj[job[1]].append(job)
             for obj, group in by_obj.items():
-                est = estimators[obj]
+                est = (estimators or {})[obj]
                 if hasattr(est, "estimate_many"):
                     t0 = time.perf_counter()
                     poses = est.estimate_many(

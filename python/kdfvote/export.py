@@ -16,19 +16,20 @@ checkpoint's size): it loads wherever a checkpoint does (``PoseEstimator.from_ch
 
 from __future__ import annotations
 
+import io
 import json
 import os
-import tempfile
 import warnings
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
 from . import kdf as _kdf
 from ._images import images_nchw
+from ._io import atomic_write
 
-__all__ = ["OnnxKDFNet", "export_onnx", "export_weights"]
+__all__ = ["OnnxKDFNet", "export_onnx", "export_weights", "onnx_bytes"]
 
 #: metadata_props key holding the JSON metadata of an exported model.
 META_KEY = "kdfvote"
@@ -61,34 +62,69 @@ def _plain_meta(model) -> dict[str, Any]:
     }
 
 
-class _Exportable:
-    """Pads the image with the ImageNet mean colour to a multiple of 32 (what the model's own
-    zero padding of the normalised image is), so the traced graph holds for every size."""
+def _exportable(model: Any) -> tuple[Any, str]:
+    """The model wrapped for tracing, and its field output's name. The wrapper pads the image
+    with the ImageNet mean colour to a multiple of 32 (what the model's own zero padding of the
+    normalised image is), so the traced graph holds for every size."""
+    import torch
+    import torch.nn.functional as F
 
-    def __new__(cls, model):
-        import torch
-        import torch.nn.functional as F
+    from .model import IMAGENET_MEAN
 
-        from .model import IMAGENET_MEAN
+    name = "kdf" if getattr(model, "field", "distance") == "distance" else "direction"
 
-        name = "kdf" if getattr(model, "field", "distance") == "distance" else "direction"
+    class Wrapped(torch.nn.Module):
+        def __init__(self) -> None:
+            super().__init__()
+            self.model = model
+            self.register_buffer(
+                "mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False
+            )
 
-        class Wrapped(torch.nn.Module):
-            def __init__(self) -> None:
-                super().__init__()
-                self.model = model
-                self.register_buffer(
-                    "mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False
-                )
+        def forward(self, x):
+            h, w = x.shape[-2], x.shape[-1]
+            ph, pw = (32 - h % 32) % 32, (32 - w % 32) % 32
+            x = F.pad(x - self.mean, (0, pw, 0, ph)) + self.mean
+            out = self.model(x)
+            return out[name][..., :h, :w], out["mask"][..., :h, :w]
 
-            def forward(self, x):
-                h, w = x.shape[-2], x.shape[-1]
-                ph, pw = (32 - h % 32) % 32, (32 - w % 32) % 32
-                x = F.pad(x - self.mean, (0, pw, 0, ph)) + self.mean
-                out = self.model(x)
-                return out[name][..., :h, :w], out["mask"][..., :h, :w]
+    return Wrapped().eval(), name
 
-        return Wrapped().eval(), name
+
+def onnx_bytes(model: Any, *, opset: int = 17, sample_size: int = 64) -> bytes:
+    """A float32 :class:`kdfvote.model.KDFNet` as a serialised ONNX model (dynamic batch, height
+    and width) with kdfvote's metadata: what :func:`export_onnx` writes, in memory. The model
+    itself is left as it was (a float32 copy is traced)."""
+    import copy
+
+    import onnx
+    import torch
+
+    if sample_size <= 0 or sample_size % 32:
+        raise ValueError(f"sample_size: expected a positive multiple of 32, got {sample_size}")
+    net = copy.deepcopy(model).float().cpu().eval()
+    wrapped, name = _exportable(net)
+    meta = _plain_meta(net)
+    meta["outputs"] = [name, "mask"]
+    buf = io.BytesIO()
+    x = torch.rand(1, 3, sample_size, sample_size)
+    axes = {0: "batch", 2: "height", 3: "width"}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the TorchScript exporter's deprecation notice
+        torch.onnx.export(
+            wrapped,
+            (x,),
+            cast(Any, buf),  # file-like objects work; the stubs name paths only
+            dynamo=False,
+            input_names=["image"],
+            output_names=[name, "mask"],
+            opset_version=opset,
+            dynamic_axes={"image": axes, name: axes, "mask": axes},
+        )
+    proto = onnx.load_model_from_string(buf.getvalue())
+    entry = proto.metadata_props.add()
+    entry.key, entry.value = META_KEY, json.dumps(meta)
+    return proto.SerializeToString()
 
 
 def export_onnx(
@@ -105,45 +141,10 @@ def export_onnx(
     Returns:
         The path written.
     """
-    import torch
-
     if sample_size <= 0 or sample_size % 32:
         raise ValueError(f"sample_size: expected a positive multiple of 32, got {sample_size}")
-    model = _load(checkpoint).float().eval()
-    wrapped, name = _Exportable(model)
-    meta = _plain_meta(model)
-    meta["outputs"] = [name, "mask"]
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
-        x = torch.rand(1, 3, sample_size, sample_size)
-        axes = {0: "batch", 2: "height", 3: "width"}
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # the TorchScript exporter's deprecation notice
-            torch.onnx.export(
-                wrapped,
-                (x,),
-                tmp,
-                dynamo=False,
-                input_names=["image"],
-                output_names=[name, "mask"],
-                opset_version=opset,
-                dynamic_axes={"image": axes, name: axes, "mask": axes},
-            )
-        import onnx
-
-        proto = onnx.load(tmp)
-        entry = proto.metadata_props.add()
-        entry.key, entry.value = META_KEY, json.dumps(meta)
-        onnx.save(proto, tmp)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, out)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return out
+    data = onnx_bytes(_load(checkpoint), opset=opset, sample_size=sample_size)
+    return atomic_write(out, data)
 
 
 def export_weights(
@@ -157,7 +158,7 @@ def export_weights(
     from .weights import save_weights
 
     model = load_model(checkpoint)
-    meta = dict(model.checkpoint_meta)
+    meta = dict(getattr(model, "checkpoint_meta", None) or {})
     meta["config"] = meta.get("config")
     save_weights(out, model, meta, int8=int8)
     return Path(out)
@@ -180,13 +181,17 @@ class OnnxKDFNet:
     ``field``), so :class:`kdfvote.pipeline.PoseEstimator` takes it as its model.
 
     Args:
-        path: a ``.onnx`` file from :func:`export_onnx`.
+        path: a ``.onnx`` file from :func:`export_onnx`, or its bytes (:func:`onnx_bytes`).
         providers: onnxruntime execution providers (default: CPU).
         num_threads: intra-op threads (default: onnxruntime's).
     """
 
     def __init__(
-        self, path: str | os.PathLike, *, providers=None, num_threads: int | None = None
+        self,
+        path: str | os.PathLike | bytes,
+        *,
+        providers=None,
+        num_threads: int | None = None,
     ) -> None:
         try:
             import onnxruntime as ort
@@ -195,13 +200,15 @@ class OnnxKDFNet:
         so = ort.SessionOptions()
         if num_threads is not None:
             so.intra_op_num_threads = int(num_threads)
+        model = path if isinstance(path, bytes) else os.fspath(path)
         self.session = ort.InferenceSession(
-            os.fspath(path), so, providers=providers or ["CPUExecutionProvider"]
+            model, so, providers=providers or ["CPUExecutionProvider"]
         )
         raw = self.session.get_modelmeta().custom_metadata_map.get(META_KEY)
         if raw is None:
             raise ValueError(
-                f"path: {path} has no kdfvote metadata (export it with "
+                f"path: {'the model' if isinstance(path, bytes) else path} has no kdfvote "
+                "metadata (export it with "
                 "`kdfvote export CKPT --onnx OUT`)"
             )
         meta = json.loads(raw)

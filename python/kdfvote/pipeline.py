@@ -8,6 +8,8 @@ pictures as PNG.
 
 from __future__ import annotations
 
+import importlib.util
+import logging
 import os
 from dataclasses import asdict, dataclass, replace
 from typing import Any
@@ -16,6 +18,11 @@ import numpy as np
 
 from .geometry import solve_pnp
 from .voting import vote
+
+log = logging.getLogger(__name__)
+
+#: ``PoseEstimator(runtime=...)``: what runs the network's forward pass.
+RUNTIMES = ("auto", "torch", "onnxruntime")
 
 __all__ = [
     "Pose",
@@ -241,6 +248,11 @@ class PoseEstimator:
             is 1.6-2x faster here, but the vote amplifies its small field differences (the
             shipped swab model: keypoints moved by 6.7 px median, scenes within 5 px 68 % vs
             76 %; ``bench/pipeline.py``), so it is opt-in for the whole pipeline.
+        runtime: what runs the forward pass. ``"auto"`` (default): onnxruntime for a KDFNet on
+            the CPU in float32 when the ``[onnx]`` extra is installed (the model is exported in
+            memory at the first prediction, ~2 s; same fields, ~2x faster), else torch.
+            ``"torch"`` or ``"onnxruntime"`` force one. :attr:`model` is the torch network
+            either way; :attr:`network` is what runs.
         **pose_kwargs: passed to :func:`pose_from_keypoints` (``weighted``, ``solver``, ...) and
             the vote (``n_voters``, ``threshold``, ``refine``, ``cos_threshold``, ...).
     """
@@ -255,6 +267,7 @@ class PoseEstimator:
         max_distance=_FROM_MODEL,
         r: float | None = None,
         bf16: bool | None = None,
+        runtime: str = "auto",
         **pose_kwargs: Any,
     ) -> None:
         meta = getattr(model, "checkpoint_meta", None) or {}
@@ -263,7 +276,11 @@ class PoseEstimator:
             keypoints_3d = (meta.get("object") or {}).get("keypoints_3d")
         if keypoints_3d is None:
             raise ValueError("keypoints_3d: not given and not in the model's checkpoint")
+        if runtime not in RUNTIMES:
+            raise ValueError(f"runtime: expected one of {RUNTIMES}, got {runtime!r}")
         self.model = model.eval()
+        self.runtime = runtime
+        self._runner: Any = None  # what runs the forward, chosen at the first prediction
         self.field = getattr(model, "field", "distance")
         self.keypoints_3d = np.asarray(keypoints_3d, dtype=np.float64)
         self.crop = config.get("crop", "object")
@@ -334,7 +351,52 @@ class PoseEstimator:
     def predict(self, image: np.ndarray, K: np.ndarray, *, roi=None) -> tuple[Any, dict]:
         """The network's fields for ``image`` and the (possibly cropped) item they are in."""
         item = self._prepare(image, K, roi)
-        return self.model.predict_fields(item["image"], **self._net_kwargs()), item
+        return self.network.predict_fields(item["image"], **self._net_kwargs()), item
+
+    @property
+    def network(self) -> Any:
+        """What runs the forward pass: :attr:`model` itself, or (``runtime``) its onnxruntime
+        export, made from the model as it is at the first prediction."""
+        if self._runner is None:
+            self._runner = self._choose_runner()
+        return self._runner
+
+    def _choose_runner(self) -> Any:
+        if self.runtime == "torch" or (self.runtime == "auto" and not self._onnx_suits()):
+            return self.model
+        try:
+            from .export import OnnxKDFNet, onnx_bytes
+
+            return OnnxKDFNet(onnx_bytes(self.model))
+        except ImportError as e:
+            if self.runtime == "onnxruntime":
+                raise ImportError(
+                    "runtime='onnxruntime' needs onnx and onnxruntime: pip install 'kdfvote[onnx]'"
+                ) from e
+        except Exception as e:  # an export failure: "auto" falls back to torch
+            if self.runtime == "onnxruntime":
+                raise
+            log.warning("onnxruntime export failed (%s); running the network in torch", e)
+        return self.model
+
+    def _onnx_suits(self) -> bool:
+        """onnxruntime runs the float32 forward ~2x faster than eager torch on the CPU with the
+        same fields (``bench/pipeline.py``): use it for a KDFNet on the CPU in float32, where
+        onnx and onnxruntime are installed."""
+        if self.bf16 or not all(
+            importlib.util.find_spec(m) is not None for m in ("onnx", "onnxruntime")
+        ):
+            return False
+        from .model import KDFNet
+
+        m = self.model
+        plain = (  # a KDFNet as it comes: no subclass or instance overriding its inference
+            isinstance(m, KDFNet)
+            and type(m).forward is KDFNet.forward
+            and type(m).predict_fields is KDFNet.predict_fields
+            and "predict_fields" not in vars(m)
+        )
+        return plain and all(p.device.type == "cpu" for p in m.parameters())
 
     def _net_kwargs(self) -> dict[str, Any]:
         # only what was set: a stand-in model may take just the images
@@ -434,7 +496,7 @@ class PoseEstimator:
         for idx in by_shape.values():
             for b in range(0, len(idx), step):
                 chunk = idx[b : b + step]
-                pred = self.model.predict_fields(
+                pred = self.network.predict_fields(
                     np.stack([items[i]["image"] for i in chunk]), **self._net_kwargs()
                 )
                 for j, i in enumerate(chunk):

@@ -119,7 +119,8 @@ def run_swab_demo(
     folder = None if out is None else Path(out)
     if folder is not None:
         folder.mkdir(parents=True, exist_ok=True)
-    scenes, pictures = [], []
+    scenes: list[dict[str, Any]] = []
+    pictures: list[Any] = []
     lines = [
         f"{len(ds)} held-out swab scenes (seed {seed}, 256 x 256), image -> network -> vote "
         f"-> {est.solver} pose:",

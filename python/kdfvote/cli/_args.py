@@ -13,7 +13,7 @@ class Parser(argparse.ArgumentParser):
     """argparse with its errors raised as :class:`UsageError` (printed as one line by
     :func:`kdfvote.cli.main`, exit status 2) instead of argparse's usage text and exit."""
 
-    def error(self, message: str):  # type: ignore[override]
+    def error(self, message: str):
         command = self.prog.removeprefix("kdfvote").strip()
         raise UsageError(f"{command}: {message}" if command else message)
 

@@ -160,10 +160,10 @@ def _gather(args: argparse.Namespace, records: list, rank: int, world: int) -> l
 
     from ..bop_files import merge_bop_csv
 
-    gathered = [None] * world if rank == 0 else None
+    gathered: list[Any] | None = [None] * world if rank == 0 else None
     dist.gather_object(records, gathered, dst=0)
     dist.barrier()  # every shard CSV is written
-    if rank != 0:
+    if gathered is None:  # not rank 0
         return None
     if args.csv:
         shards = [f"{args.csv}.rank{r}-of-{world}" for r in range(world)]
@@ -273,7 +273,8 @@ def run(args: argparse.Namespace) -> int:
         shard = f"{args.csv}.rank{rank}-of-{world}" if world > 1 else args.csv
         write_bop_csv(shard, rows)
     if world > 1:
-        records = _gather(args, records, rank, world)
+        gathered = _gather(args, records, rank, world)
+        records = [] if gathered is None else gathered
         if pg:
             dist.destroy_process_group()
         if records is None:  # not rank 0

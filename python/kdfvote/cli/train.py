@@ -11,7 +11,7 @@ import argparse
 import json
 import os
 import sys
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from typing import TYPE_CHECKING, Any
 
 from .._usage import UsageError
@@ -48,7 +48,7 @@ def _optional_float(text: str) -> float | str:
 # (flag or (flag, alias), TrainConfig field, argparse keywords). Under torchrun, whose own parser
 # rejects abbreviations of its options, spell --n and --r as --dataset-size and --kdf-r. A function:
 # the choices come from kdfvote.model, which imports torch (only when the command runs).
-def _options(fields: Sequence[str], backbones: Sequence[str]) -> list[tuple[Any, str, dict]]:
+def _options(fields: Iterable[str], backbones: Iterable[str]) -> list[tuple[Any, str, dict]]:
     return [
         ("--dataset", "dataset", {"choices": ["toy", "bop"], "help": "training data"}),
         (

@@ -15,8 +15,7 @@ from __future__ import annotations
 
 import importlib
 import random
-from collections.abc import Sequence
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 import torch
@@ -25,6 +24,15 @@ from torch.utils.data import Dataset, Sampler
 from .. import kdf as _kdf
 from ..model import FIELDS
 from .config import TrainConfig
+
+
+class Source(Protocol):
+    """What the training set draws from: indexable scenes (the toy set, synthetic BOP renders)."""
+
+    def __len__(self) -> int: ...
+
+    def __getitem__(self, index: int) -> dict[str, Any]: ...
+
 
 __all__ = ["EpochBatches", "KDFTrainingSet", "make_source", "worker_init"]
 
@@ -55,7 +63,7 @@ class KDFTrainingSet(Dataset):
 
     def __init__(
         self,
-        source: Sequence[dict[str, Any]],
+        source: Source,
         *,
         input_size: int | tuple[int, int] = 256,
         r: float | None = None,
@@ -186,13 +194,14 @@ class EpochBatches(Sampler):
 def worker_init(worker_id: int) -> None:
     """Seed a worker's global RNGs from the loader's per-epoch seed (for third-party code)."""
     del worker_id
-    seed = torch.utils.data.get_worker_info().seed % 2**32
+    info = torch.utils.data.get_worker_info()
+    seed = (info.seed if info is not None else torch.initial_seed()) % 2**32
     np.random.seed(seed)  # noqa: NPY002 - the legacy global state is what third-party code uses
     random.seed(seed)
     torch.manual_seed(seed)
 
 
-def make_source(config: TrainConfig) -> Sequence[dict[str, Any]]:
+def make_source(config: TrainConfig) -> Source:
     if config.dataset == "toy":
         from ..data.toy import SwabDataset
 

@@ -63,6 +63,9 @@ class CPUSyncBatchNorm(torch.nn.BatchNorm2d):
         var = (stats[c : 2 * c] / n - mean * mean).clamp_min(0.0)
         if self.track_running_stats:
             with torch.no_grad():
+                # set whenever track_running_stats is (BatchNorm's buffers are Optional in typing)
+                assert self.num_batches_tracked is not None
+                assert self.running_mean is not None and self.running_var is not None
                 self.num_batches_tracked.add_(1)
                 m = (
                     (1.0 / float(self.num_batches_tracked))

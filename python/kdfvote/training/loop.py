@@ -21,7 +21,7 @@ import math
 import os
 import random
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import IO, Any
 
@@ -41,7 +41,7 @@ from ..losses import (
 )
 from ..model import KDFNet, cpu_bf16
 from .config import CHECKPOINT_NAME, LOG_NAME, TrainConfig, check_config
-from .dataset import EpochBatches, KDFTrainingSet, make_source, worker_init
+from .dataset import EpochBatches, KDFTrainingSet, Source, make_source, worker_init
 from .distributed import global_normalisation, rescale_by_count, setup_distributed, wrap_ddp
 from .run_dir import prepare_out_dir, trim_log
 
@@ -115,7 +115,8 @@ def _symmetry(perms: Any, k: int) -> list[list[int]] | None:
 
 
 def _param_groups(model: torch.nn.Module, weight_decay: float) -> list[dict[str, Any]]:
-    decay, no_decay = [], []
+    decay: list[torch.nn.Parameter] = []
+    no_decay: list[torch.nn.Parameter] = []
     for p in model.parameters():
         if p.requires_grad:
             (no_decay if p.ndim <= 1 else decay).append(p)
@@ -181,7 +182,7 @@ def _seed(config: TrainConfig, device: torch.device) -> None:
         torch.backends.cudnn.deterministic = config.deterministic
 
 
-def _setup(config: TrainConfig, source: Sequence[dict[str, Any]] | None) -> _Run:
+def _setup(config: TrainConfig, source: Source | None) -> _Run:
     """Seeds, device, process group, the training set, the model and its optimiser."""
     device = _resolve_device(config.device)
     _seed(config, device)
@@ -255,9 +256,8 @@ def _model_and_optimiser(
 ) -> tuple[KDFNet, torch.optim.Optimizer, torch.optim.lr_scheduler.LRScheduler]:
     # channels-last: oneDNN (CPU) and cuDNN (tensor cores) convolutions are faster in NHWC
     pretrained = None if config.resume else config.pretrained  # resuming loads its own weights
-    model = KDFNet(k, config.backbone, pretrained, r=r, field=config.field).to(
-        device, memory_format=torch.channels_last
-    )
+    model = KDFNet(k, config.backbone, pretrained, r=r, field=config.field).to(device)
+    model = model.to(memory_format=torch.channels_last)
     optimizer = torch.optim.AdamW(_param_groups(model, config.weight_decay), lr=config.lr)
     # a plain lambda: LambdaLR's state dict (in the checkpoint) then holds no callable's state
     scheduler = torch.optim.lr_scheduler.LambdaLR(
@@ -298,6 +298,7 @@ def _resume(run: _Run) -> int:
             optimiser state.
     """
     config = run.config
+    assert config.resume is not None  # only called when resuming
     ckpt = load_checkpoint(config.resume, map_location="cpu")
     old = ckpt.get("config") or {}
     for key in _MODEL_KEYS:
@@ -545,7 +546,7 @@ class _Loop:
 def train(
     config: TrainConfig,
     *,
-    source: Sequence[dict[str, Any]] | None = None,
+    source: Source | None = None,
     on_backward: Callable[[int, torch.nn.Module], None] | None = None,
 ) -> RunSummary:
     """Train (or resume training) a :class:`kdfvote.model.KDFNet`, on one device or under
