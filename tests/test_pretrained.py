@@ -64,7 +64,8 @@ def test_demo_writes_pictures(tmp_path, capsys):
 
     pic = cv2.imread(res["pictures"][0])
     assert pic is not None and pic.shape[1] > 4 * pic.shape[0]  # five panels side by side
-    assert "mean" in capsys.readouterr().out
+    assert " mean " in res["report"] and "wrote 2 pictures" in res["report"]
+    assert capsys.readouterr().out == ""  # library code prints nothing; `kdfvote demo` prints it
 
 
 def test_float32_by_default_bf16_on_request(est, monkeypatch):
