@@ -60,7 +60,7 @@ def lmo_frame():
     return s.image, s.K, roi, s.keypoints_3d, "synthetic 640x480 render (no LM-O data)"
 
 
-def build_estimator(kps3, path: str, bf16: bool | None):
+def build_estimator(kps3, path: str, bf16: bool | None, runtime: str = "torch"):
     from kdfvote.model import KDFNet
     from kdfvote.pipeline import PoseEstimator
 
@@ -71,14 +71,14 @@ def build_estimator(kps3, path: str, bf16: bool | None):
         "input_size": [256, 256],
         "config": {"max_distance": 64.0, "crop": "object"},
     }
-    return PoseEstimator(net, bf16=bf16)
+    return PoseEstimator(net, bf16=bf16, runtime=runtime)
 
 
 def stage_times(est, image, K, roi, repeats: int, model=None) -> dict[str, float]:
     """Median seconds of each stage of ``est.estimate`` (``model`` replaces the network)."""
     from kdfvote.pipeline import pose_from_keypoints
 
-    net = model if model is not None else est.model
+    net = model if model is not None else est.network  # what est.estimate runs
     item = est._prepare(image, K, roi)
     t_crop = timed(lambda: est._prepare(image, K, roi), repeats)
     pred = (
@@ -162,11 +162,11 @@ def main(argv=None) -> int:
     rows["fp32"] = stage_times(fp32, image, K, roi, args.repeats)
     bf16 = build_estimator(kps3, "bf16", bf16=True)
     rows["bf16"] = stage_times(bf16, image, K, roi, args.repeats)
-    default = build_estimator(kps3, "default", bf16=None)
+    default = build_estimator(kps3, "default", bf16=None, runtime="auto")
     rows["default"] = stage_times(default, image, K, roi, args.repeats)
     notes["default"] = (
-        f"float32 (PoseEstimator default; bf16=True opts in; native bf16 here: "
-        f"{kdfvote.model.cpu_bf16()})"
+        f"PoseEstimator's default: runtime='auto' runs {type(default.network).__name__} "
+        f"(float32; bf16=True opts in; native bf16 here: {kdfvote.model.cpu_bf16()})"
     )
     if not args.no_compile:
         try:

@@ -1,10 +1,10 @@
 """The shipped swab model: image -> network -> vote -> axis pose on held-out toy scenes.
 
 The seeds here are used nowhere else (training used 0, the validation split 2000, the demo
-31337). The bounds guard the model that ships today (about 70 % of scenes with every reprojected
-keypoint within 5 px, median of each scene's largest error ~4 px, measured on 24 and 100 held-out
-scenes): they catch a broken chain or a corrupted file. Issue 8's bar (90 % and a median under
-2 px) is NOT met yet: the model needs more training (docs/training.md, "The shipped swab model").
+31337). The bounds guard the model that ships today: on these 24 scenes 79 % have every
+reprojected keypoint within 5 px and the median of each scene's largest error is 3.4 px (on 100
+other held-out scenes, seed 4242: 92 % and 3.0 px). Issue 8's median bar (under 2 px) is NOT met
+yet: the model needs more training (docs/training.md, "The shipped swab model").
 """
 
 from __future__ import annotations
@@ -53,8 +53,8 @@ def test_held_out_scenes(est):
             ]
         )
     worst = np.asarray(worst)
-    assert np.mean(worst < 5.0) >= 0.5, worst
-    assert np.median(worst) < 5.0, worst
+    assert np.mean(worst < 5.0) >= 0.7, worst
+    assert np.median(worst) < 4.0, worst
 
 
 def test_demo_writes_pictures(tmp_path, capsys):
@@ -65,6 +65,7 @@ def test_demo_writes_pictures(tmp_path, capsys):
     pic = cv2.imread(res["pictures"][0])
     assert pic is not None and pic.shape[1] > 4 * pic.shape[0]  # five panels side by side
     assert " mean " in res["report"] and "wrote 2 pictures" in res["report"]
+    assert len(res["scenes"]) == 2
     assert capsys.readouterr().out == ""  # library code prints nothing; `kdfvote demo` prints it
 
 
@@ -78,8 +79,28 @@ def test_float32_by_default_bf16_on_request(est, monkeypatch):
         return predict(images, r=r, bf16=bf16)
 
     monkeypatch.setattr(est.model, "predict_fields", spy)
-    a = est.estimate(item["image"], item["K"])
+    a = PoseEstimator(est.model, runtime="torch").estimate(item["image"], item["K"])
     assert seen == [False]  # the pipeline default: float32 (the vote amplifies bf16's noise)
     b = PoseEstimator(est.model, bf16=True).estimate(item["image"], item["K"])
     assert seen == [False, True]
     assert np.isfinite(a.t).all() and np.isfinite(b.t).all()
+
+
+def test_onnxruntime_by_default_same_pose_as_torch(est):
+    """The default CPU runtime (onnxruntime, float32) keeps the torch pipeline's accuracy: t
+    within 1e-2 mm and voted keypoints within 0.1 px (issue 12), on held-out scenes."""
+    require("onnxruntime")
+    torch_est = PoseEstimator(est.model, runtime="torch")
+    assert est.runtime == "auto" and est.model is torch_est.model
+    for item in SwabDataset(3, seed=777_001):
+        a = est.estimate(item["image"], item["K"])
+        b = torch_est.estimate(item["image"], item["K"])
+        np.testing.assert_allclose(a.t, b.t, atol=1e-2)
+        np.testing.assert_allclose(a.keypoints_2d, b.keypoints_2d, atol=0.1)
+    assert type(est.network).__name__ == "OnnxKDFNet"
+    assert torch_est.network is est.model
+
+
+def test_runtime_is_checked(est):
+    with pytest.raises(ValueError, match="runtime"):
+        PoseEstimator(est.model, runtime="tensorrt")
