@@ -274,11 +274,11 @@ def run(args: argparse.Namespace) -> int:
         write_bop_csv(shard, rows)
     if world > 1:
         gathered = _gather(args, records, rank, world)
-        records = [] if gathered is None else gathered
         if pg:
             dist.destroy_process_group()
-        if records is None:  # not rank 0
+        if gathered is None:  # not rank 0: rank 0 writes the report
             return 0
+        records = gathered
     records.sort(key=lambda r: (r["scene_id"], r["im_id"], r["obj_id"], r.get("gt_id", 0)))
     objects = sorted({int(r["obj_id"]) for r in records} | set(obj_ids or []))
     title, box_label = _labels(args, boxes)
