@@ -31,11 +31,12 @@ import math
 import os
 import platform
 import sys
-import tempfile
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 import torch
+
+from ._io import atomic_open
 
 __all__ = [
     "FORMAT",
@@ -170,8 +171,6 @@ def save_checkpoint(
         extra: anything else (plain values), stored under ``"extra"``.
     """
     path = os.fspath(path)
-    folder = os.path.dirname(os.path.abspath(path))
-    os.makedirs(folder, exist_ok=True)
     net = savable(model)
     rng: dict[str, Any] = {"torch": torch.get_rng_state()}
     if torch.cuda.is_available() and torch.cuda.is_initialized():
@@ -208,18 +207,8 @@ def save_checkpoint(
         "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
         "extra": _plain(extra),
     }
-    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".pt", dir=folder)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            torch.save(ckpt, f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.chmod(tmp, 0o644)  # mkstemp makes it 0600
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with atomic_open(path) as f:
+        torch.save(ckpt, f)
     return path
 
 

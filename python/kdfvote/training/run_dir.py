@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import os
 
+from .._io import atomic_write
 from .config import CHECKPOINT_NAME, TrainConfig
 
 __all__ = ["prepare_out_dir", "trim_log"]
@@ -63,7 +64,4 @@ def trim_log(path: str, last_step: int) -> None:
         return
     with open(path) as f:
         lines = [ln for ln in f if ln.strip() and json.loads(ln).get("step", 0) <= last_step]
-    tmp = path + ".tmp"
-    with open(tmp, "w") as f:
-        f.writelines(lines)
-    os.replace(tmp, path)
+    atomic_write(path, "".join(lines))
