@@ -1,9 +1,9 @@
 """The shipped swab model: image -> network -> vote -> axis pose on held-out toy scenes.
 
 The seeds here are used nowhere else (training used 0, the validation split 2000, the demo
-31337). The bounds guard the model that ships today: on these 24 scenes 79 % have every
-reprojected keypoint within 5 px and the median of each scene's largest error is 3.4 px (on 100
-other held-out scenes, seed 4242: 92 % and 3.0 px). Issue 8's median bar (under 2 px) is NOT met
+31337). The bounds guard the model that ships today: on these 24 scenes 83 % have every
+reprojected keypoint within 5 px and the median of each scene's largest error is 2.8 px (on 100
+other held-out scenes, seed 4242: 92 % and 2.8 px). Issue 8's median bar (under 2 px) is NOT met
 yet: the model needs more training (docs/training.md, "The shipped swab model").
 """
 
