@@ -115,6 +115,8 @@ def run_swab_demo(
     if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
         raise ValueError(f"n: expected an int >= 1, got {n!r}")
     est = PoseEstimator.pretrained("swab") if estimator is None else estimator
+    if hasattr(est, "network"):
+        est.network  # noqa: B018 - build the runtime (e.g. the ONNX export) before the timings
     ds = SwabDataset(int(n), seed=seed, size=256)
     folder = None if out is None else Path(out)
     if folder is not None:
