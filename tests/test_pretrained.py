@@ -1,9 +1,9 @@
 """The shipped swab model: image -> network -> vote -> axis pose on held-out toy scenes.
 
 The seeds here are used nowhere else (training used 0, the validation split 2000, the demo
-31337). The bounds guard the model that ships today: on these 24 scenes 83 % have every
-reprojected keypoint within 5 px and the median of each scene's largest error is 2.8 px (on 100
-other held-out scenes, seed 4242: 92 % and 2.8 px). Issue 8's median bar (under 2 px) is NOT met
+31337). The bounds guard the model that ships today: on these 24 scenes every scene has all
+reprojected keypoints within 5 px and the median of each scene's largest error is 2.2 px (on 100
+other held-out scenes, seed 4242: 91 % and 2.35 px). Issue 8's median bar (under 2 px) is NOT met
 yet: the model needs more training (docs/training.md, "The shipped swab model").
 """
 
@@ -53,8 +53,8 @@ def test_held_out_scenes(est):
             ]
         )
     worst = np.asarray(worst)
-    assert np.mean(worst < 5.0) >= 0.7, worst
-    assert np.median(worst) < 4.0, worst
+    assert np.mean(worst < 5.0) >= 0.8, worst
+    assert np.median(worst) < 3.0, worst
 
 
 def test_demo_writes_pictures(tmp_path, capsys):
