@@ -81,17 +81,9 @@ def stage_times(est, image, K, roi, repeats: int, model=None) -> dict[str, float
     net = model if model is not None else est.network  # what est.estimate runs
     item = est._prepare(image, K, roi)
     t_crop = timed(lambda: est._prepare(image, K, roi), repeats)
-    pred = (
-        net.predict_fields(item["image"], bf16=est.bf16)
-        if model is None
-        else net.predict_fields(item["image"])
-    )
-    t_net = timed(
-        (lambda: net.predict_fields(item["image"], bf16=est.bf16))
-        if model is None
-        else (lambda: net.predict_fields(item["image"])),
-        repeats,
-    )
+    # torch and onnxruntime networks take the same call (onnxruntime ignores bf16)
+    pred = net.predict_fields(item["image"], bf16=est.bf16)
+    t_net = timed(lambda: net.predict_fields(item["image"], bf16=est.bf16), repeats)
     mask = pred.mask[0] > est.mask_threshold
     if mask.sum() < 50:  # random weights: a plausible object region for the vote to work on
         h, w = mask.shape
