@@ -147,7 +147,7 @@ class TestSamplingParity:
         st.integers(3, 60),
         st.integers(3, 80),
         st.integers(1, 40),
-        st.booleans(),
+        st.sampled_from([False, True, "log"]),
     )
     def test_full_vote_matches_reference(self, seed, side, n_voters, n_triplets, refine):
         rng = np.random.default_rng(seed % 1000)

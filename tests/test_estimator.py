@@ -74,6 +74,27 @@ def test_fields_beyond_the_limit_do_not_change_the_pose(item):
     assert not np.allclose(moved.keypoints_2d, poses[0].keypoints_2d, atol=1e-6)
 
 
+def test_distance_networks_refine_in_log_space(item):
+    """A distance network regresses ln D, so its winners are refined on log residuals by
+    default; refine=True (pixel residuals) and refine=False are still there."""
+    import kdfvote
+
+    net = _fake_network(item)
+    pred = net.predict_fields(item["image"])
+    mask = pred.mask[0] > 0.5
+    rng = np.random.default_rng(5)
+    noisy = pred.distances * np.exp(rng.normal(0, 0.05, pred.distances.shape))
+    pred = Prediction(noisy.astype(np.float32), pred.mask, None)
+    for refine, mode in ((None, "log"), (True, "distance"), (False, False)):
+        kw = {} if refine is None else {"refine": refine}
+        got = PoseEstimator(net, **kw).vote(pred, mask)
+        want = kdfvote.vote(pred.distances[0], mask, max_distance=64.0, refine=mode)
+        np.testing.assert_array_equal(got.keypoints, want.keypoints)
+        assert (got.covariance is None) == (mode is False)
+    # weighted=False: neither the vote's covariance nor a log refinement
+    assert PoseEstimator(net, weighted=False).vote(pred, mask).covariance is None
+
+
 def test_a_direction_checkpoint_votes_directions(item):
     est = PoseEstimator(_fake_network(item, field_kind="direction"))
     assert est.field == "direction" and est.max_distance is None

@@ -48,6 +48,27 @@ class TestVoteSmoke:
         np.testing.assert_allclose(r.covariance, np.swapaxes(r.covariance, 1, 2))
         assert np.all(np.linalg.eigvalsh(r.covariance) > 0)
 
+    def test_log_refinement(self, scene):
+        """refine="log": exact on exact fields; on relative noise (D e^eps, a network regressing
+        ln D) closer than the distance refinement, and it needs no inlier band."""
+        kdf, mask = scene
+        r = kdfvote.vote(kdf, mask, refine="log")
+        np.testing.assert_allclose(r.keypoints, KPS, atol=1e-6)
+        assert r.covariance.shape == (3, 2, 2)
+        err = {"distance": [], "log": []}
+        for seed in range(8):
+            rng = np.random.default_rng(seed)
+            noisy = (kdf * np.exp(rng.normal(0, 0.05, kdf.shape))).astype(np.float32)
+            out = rng.random(mask.shape) < 0.1  # outlier pixels: any distance
+            noisy[:, out] = rng.uniform(0, 80, (3, int(out.sum())))
+            for mode in err:
+                res = kdfvote.vote(noisy, mask, refine=mode, threshold=1.0, seed=seed)
+                err[mode].append(np.linalg.norm(res.keypoints[[0, 2]] - KPS[[0, 2]], axis=1))
+                cov = res.covariance[[0, 2]]
+                assert np.all(np.linalg.eigvalsh(cov) > 0), mode
+        assert np.mean(err["log"]) < 0.8 * np.mean(err["distance"]), err
+        assert np.max(err["log"]) < 0.3, err
+
     def test_mask_dtypes_agree(self, scene):
         kdf, mask = scene
         ref = kdfvote.vote(kdf, mask).keypoints
@@ -82,7 +103,7 @@ class TestVoteTorch:
         torch = require("torch")
         kdf, mask = scene
         noisy = corrupt(kdf, np.random.default_rng(1))
-        for refine in (False, True):
+        for refine in (False, True, "log"):
             a = kdfvote.vote(noisy, mask, refine=refine, n_voters=300, n_triplets=200)
             b = kdfvote.vote(
                 torch.from_numpy(noisy),
@@ -151,7 +172,8 @@ class TestVoteExceptions:
             (dict(max_distance=0), ValueError, "max_distance"),
             (dict(seed=-1), ValueError, "seed"),
             (dict(num_threads=0), ValueError, "num_threads"),
-            (dict(refine="yes"), TypeError, "refine"),
+            (dict(refine="yes"), ValueError, "refine"),
+            (dict(refine=1.0), TypeError, "refine"),
             (dict(backend="cuda"), ValueError, "backend"),
         ],
     )

@@ -37,7 +37,7 @@ def vote(
     n_triplets: int,
     threshold: float,
     max_distance: float | None,
-    refine: bool,
+    refine: str,
     seed: int,
     num_threads: int | None,
     strategy: str = "exhaustive",

@@ -231,6 +231,10 @@ class PoseEstimator:
     - a network trained on object crops (``crop="object"``) sees the image cropped around ``roi``
       and resized to its input size; one trained on native-scale windows (``crop="window"``)
       sees the whole image (or a window around ``roi``) at its own scale;
+    - a distance network's winners are refined on log-distance residuals (``refine="log"`` in
+      :func:`kdfvote.vote`): it regresses t = ln(D / r), so its errors are alike in t and grow
+      with the distance in pixels (the shipped swab model on its val split: 97 % of scenes
+      within 5 px, median 1.74 px, against 91 % and 2.43 px refined in pixels);
     - collinear keypoints (an object with a symmetry axis) use the axis solver;
     - vote settings stored with the weights (``meta["vote"]``, chosen on the validation split)
       are the vote's defaults.
@@ -421,12 +425,15 @@ class PoseEstimator:
         mask, thresholded)."""
         kw = {k: v for k, v in self.pose_kwargs.items() if k not in _POSE_ONLY}
         weighted = self.pose_kwargs.get("weighted", True)
-        kw.setdefault("refine", weighted)
         if self.field == "direction":
             from .voting.direction import direction_vote
 
+            kw.setdefault("refine", weighted)
             kw.pop("max_distance", None)
             return direction_vote(pred.directions[index], mask, **kw)
+        # the network regresses t = ln(D / r): its errors are alike in t, so the winners are
+        # refined on log-distance residuals (``refine="log"``)
+        kw.setdefault("refine", "log" if weighted else False)
         kw.setdefault("max_distance", self.max_distance)
         return vote(pred.distances[index], mask, **kw)
 

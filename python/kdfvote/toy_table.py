@@ -27,9 +27,12 @@ from __future__ import annotations
 import json
 import logging
 from dataclasses import asdict, dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from .voting._inputs import Refinement
 
 __all__ = ["PAPER", "ToySettings", "format_table", "noisy_fields", "toy_table"]
 
@@ -58,7 +61,9 @@ class ToySettings:
         cos_threshold: the direction vote's inlier cosine (PVNet's default 0.99).
         tight_cos_threshold: a tighter one, reported beside it (the gap depends on it).
         n_voters, n_triplets, threshold: the distance vote's settings (the paper's).
-        refine: refine both votes' winners (least squares over their inliers).
+        refine: refine both votes' winners: least squares over their inliers, and for trained
+            distance fields on log-distance residuals (``refine="log"``, what ``PoseEstimator``
+            does: the network regresses ln D).
         max_distance: the distance vote's limit (None: every mask pixel votes); "trained" takes
             the checkpoint's when this is None.
         distance_ckpt, direction_ckpt: the networks of "trained".
@@ -179,6 +184,9 @@ def toy_table(settings: ToySettings, *, progress: bool = True) -> dict[str, Any]
     )
     pts = ds.mesh.vertices
     kps3 = ds.keypoints_3d
+    distance_refine: bool | Refinement = False
+    if s.refine:
+        distance_refine = "log" if s.fields == "trained" else "distance"
     methods = ("distance", "direction", "direction_tight")
     errors: dict[str, dict[str, list[float]]] = {m: {"mask": [], "occluded": []} for m in methods}
     rng = np.random.default_rng(np.random.SeedSequence([s.vote_seed, 7]))
@@ -211,7 +219,7 @@ def toy_table(settings: ToySettings, *, progress: bool = True) -> dict[str, Any]
                 threshold=s.threshold,
                 max_distance=max_distance,
                 seed=s.vote_seed,
-                refine=s.refine,
+                refine=distance_refine,
             )
             errors["distance"][column].append(_pose_error(res, item, pts, kps3))
             for m, cos in (
@@ -244,6 +252,7 @@ def toy_table(settings: ToySettings, *, progress: bool = True) -> dict[str, Any]
     settings_d = asdict(s)
     settings_d["max_distance"] = max_distance
     settings_d["n_hypotheses_direction"] = s.n_triplets * 3
+    settings_d["distance_refine"] = distance_refine
     out["settings"] = settings_d
     return out
 

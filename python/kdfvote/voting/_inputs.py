@@ -15,7 +15,15 @@ import numpy as np
 
 from .._checks import _as_numpy, _check_int, _check_numeric, _check_positive, _mask_u8
 
-__all__ = ["MAX_THREADS", "MAX_TRIPLETS", "STRATEGIES", "VoteResult", "prepare_inputs"]
+__all__ = [
+    "MAX_THREADS",
+    "MAX_TRIPLETS",
+    "REFINEMENTS",
+    "STRATEGIES",
+    "Refinement",
+    "VoteResult",
+    "prepare_inputs",
+]
 
 Backend = Literal["auto", "native", "torch", "reference"]
 Strategy = Literal["exhaustive", "preemptive"]
@@ -27,6 +35,12 @@ MAX_TRIPLETS = 1 << 24
 MAX_THREADS = 256
 
 STRATEGIES = ("exhaustive", "preemptive")
+
+#: The refinements of the winners (``refine``): "distance" (Gauss-Newton on the distance residuals
+#: of the winner's inliers; ``refine=True``) and "log" (robust Gauss-Newton on log-distance
+#: residuals over all voters, for networks that regress ln D).
+Refinement = Literal["distance", "log"]
+REFINEMENTS = ("distance", "log")
 
 
 @dataclass(frozen=True)
@@ -60,7 +74,7 @@ class _VoteInputs:
     n_triplets: int
     threshold: float
     max_distance: float | None
-    refine: bool
+    refine: Refinement | None
     seed: int
     num_threads: int | None
     strategy: str = "exhaustive"
@@ -74,6 +88,19 @@ class _VoteInputs:
         return VoteResult(keypoints, scores, counts, ratio, covariance)
 
 
+def _refinement(refine: Any) -> Refinement | None:
+    """``refine`` as the refinement's name: True is "distance", False None."""
+    if isinstance(refine, (bool, np.bool_)):
+        return "distance" if refine else None
+    if not isinstance(refine, str):
+        raise TypeError(
+            f"refine: expected a bool, 'distance' or 'log', got {type(refine).__name__}"
+        )
+    if refine not in REFINEMENTS:
+        raise ValueError(f"refine: expected a bool, 'distance' or 'log', got {refine!r}")
+    return refine  # type: ignore[return-value]
+
+
 def prepare_inputs(
     kdf: Any,
     mask: Any,
@@ -82,7 +109,7 @@ def prepare_inputs(
     n_triplets: int = 1024,
     threshold: float = 0.4,
     max_distance: float | None = None,
-    refine: bool = False,
+    refine: bool | Refinement = False,
     seed: int = 0,
     num_threads: int | None = None,
     strategy: Strategy = "exhaustive",
@@ -110,8 +137,7 @@ def prepare_inputs(
             )
     if strategy not in STRATEGIES:
         raise ValueError(f"strategy: expected 'exhaustive' or 'preemptive', got {strategy!r}")
-    if not isinstance(refine, (bool, np.bool_)):
-        raise TypeError(f"refine: expected a bool, got {type(refine).__name__}")
+    refinement = _refinement(refine)
 
     k = _as_numpy(kdf, "kdf")
     m = _as_numpy(mask, "mask")
@@ -155,7 +181,7 @@ def prepare_inputs(
         n_triplets,
         threshold,
         max_distance,
-        bool(refine),
+        refinement,
         seed,
         num_threads,
         strategy,

@@ -12,7 +12,7 @@ from __future__ import annotations
 from typing import Any
 
 from .._checks import _is_torch
-from ._inputs import Backend, Strategy, VoteResult
+from ._inputs import Backend, Refinement, Strategy, VoteResult
 from .native import vote_native
 
 __all__ = ["vote"]
@@ -26,7 +26,7 @@ def vote(
     n_triplets: int = 1024,
     threshold: float = 0.4,
     max_distance: float | None = None,
-    refine: bool = False,
+    refine: bool | Refinement = False,
     seed: int = 0,
     num_threads: int | None = None,
     backend: Backend = "auto",
@@ -46,7 +46,13 @@ def vote(
         n_triplets: triplets per keypoint; there are 3 * n_triplets hypotheses (>= 1).
         threshold: inlier threshold in pixels (> 0).
         max_distance: if given, only pixels whose distance is below it vote for that keypoint.
-        refine: refine each winner by Gauss-Newton on its inliers and return its covariance.
+        refine: refine each winner and return its covariance. True or "distance": Gauss-Newton
+            on the distance residuals ||h - p|| - D_p of its inliers (then of the voters within
+            twice the threshold of the refined point), for fields whose errors are alike in
+            pixels. "log": robust Gauss-Newton on ln ||h - p|| - ln D_p over all voters, with
+            Cauchy weights of scale 0.1 (a 10 % distance error counts half), for a network
+            that regresses t = ln(D / r), whose errors grow with the distance (KDFNet's;
+            ``PoseEstimator`` uses it for distance networks).
         seed: the sampling seed; results depend on it but never on the thread count.
         num_threads: threads for the native core (default: every core, or RAYON_NUM_THREADS),
             at most 256.

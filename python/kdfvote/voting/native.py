@@ -22,7 +22,7 @@ def vote_native(kdf: Any, mask: Any, **kwargs: Any) -> VoteResult:
         n_triplets=inp.n_triplets,
         threshold=inp.threshold,
         max_distance=inp.max_distance,
-        refine=inp.refine,
+        refine=inp.refine or "none",
         seed=inp.seed,
         num_threads=inp.num_threads,
         strategy=inp.strategy,

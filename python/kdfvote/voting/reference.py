@@ -19,6 +19,8 @@ __all__ = [
     "intersect",
     "preemptive_winner",
     "refine",
+    "refine_log",
+    "refine_voted",
     "refine_winner",
     "score",
     "select_winner",
@@ -230,6 +232,79 @@ def refine_winner(
     return (p1, c1) if np.isinf(c2[0, 0]) else (p2, c2)
 
 
+#: Scale of the log refinement's Cauchy weights, in log units (as ``LOG_SCALE`` in refine.rs).
+LOG_SCALE = 0.1
+
+
+def _log_terms(h, points, radii):
+    """Log residuals, Cauchy weights and Jacobian rows at h (voters at h and with D <= 0 left
+    out)."""
+    diff = h - points
+    n2 = (diff * diff).sum(1)
+    keep = (n2 >= 1e-24) & (radii > 0)
+    diff, n2 = diff[keep], n2[keep]
+    r = 0.5 * np.log(n2) - np.log(radii[keep])
+    w = 1.0 / (1.0 + (r / LOG_SCALE) ** 2)
+    return r, w, diff / n2[:, None]
+
+
+def _log_cost(h, points, radii) -> float:
+    r, _, _ = _log_terms(h, points, radii)
+    return float(np.log1p((r / LOG_SCALE) ** 2).sum())
+
+
+def refine_log(
+    start: np.ndarray, points: np.ndarray, radii: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Iteratively reweighted Gauss-Newton on the log residuals ln||h - p|| - ln D_p over all
+    voters, Cauchy weights of scale :data:`LOG_SCALE`, from ``start`` (``refine="log"``).
+
+    Returns:
+        (point (2,), covariance (2, 2)), the covariance σ²(JᵀWJ)⁻¹ with σ² = Σwr² / (Σw - 2); the
+        start and an infinite covariance when the voters do not pin the point down.
+    """
+    start = np.asarray(start, dtype=np.float64)
+    undetermined = np.full((2, 2), np.inf)
+    if len(points) < 3 or not np.all(np.isfinite(start)):
+        return start, undetermined
+    h, c = start.copy(), _log_cost(start, points, radii)
+    for _ in range(20):
+        r, w, j = _log_terms(h, points, radii)
+        jtj = (j * w[:, None]).T @ j
+        if abs(np.linalg.det(jtj)) == 0.0:
+            break
+        step = -np.linalg.solve(jtj, (j * w[:, None]).T @ r)
+        t, accepted = 1.0, False
+        while t > 1e-4:
+            cand = h + t * step
+            cc = _log_cost(cand, points, radii)
+            if cc <= c:
+                h, c, accepted = cand, cc, True
+                break
+            t *= 0.5
+        if not accepted or np.linalg.norm(step) * t < 1e-10:
+            break
+    r, w, j = _log_terms(h, points, radii)
+    jtj = (j * w[:, None]).T @ j
+    eig = np.linalg.eigvalsh(jtj) if len(r) else np.zeros(2)
+    if w.sum() <= 2.0 or eig.min() <= 1e-9 * max(eig.max(), 1e-300):
+        return start, undetermined
+    return h, np.linalg.inv(jtj) * ((w * r * r).sum() / (w.sum() - 2.0))
+
+
+def refine_voted(
+    winner: np.ndarray,
+    points: np.ndarray,
+    radii: np.ndarray,
+    threshold: float,
+    refinement: str,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The vote's refinement ``refinement`` ("distance" or "log") of a winner."""
+    if refinement == "log":
+        return refine_log(winner, points, radii)
+    return refine_winner(winner, points, radii, threshold)
+
+
 def inlier_sq_residuals(
     hyps: np.ndarray, points: np.ndarray, radii: np.ndarray, threshold: float
 ) -> np.ndarray:
@@ -318,7 +393,7 @@ def _vote_one(field: np.ndarray, object_pixels: np.ndarray, task: int, inp: _Vot
     winner = hyps[best]
     cov = None
     if inp.refine:
-        winner, cov = refine_winner(winner, points, radii, inp.threshold)
+        winner, cov = refine_voted(winner, points, radii, inp.threshold, inp.refine)
     return winner, best_score, n, cov
 
 

@@ -6,7 +6,7 @@ device in float64. Every hypothesis is scored in float32 with ``torch.cdist`` (i
 bound memory); the best few per field are rescored in float64, which decides the winner and its
 count as the native core does. (On exact fields, where thousands tie on every voter, float32
 cannot rank the fits, and the winner may be another hypothesis within ~1e-4 px of the native
-one.) Refinement reuses :func:`kdfvote.voting.reference.refine_winner`.
+one.) Refinement reuses :func:`kdfvote.voting.reference.refine_voted`.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ import torch
 
 from . import sampling
 from ._inputs import VoteResult, prepare_inputs
-from .reference import COINCIDENT_EPS, refine_winner
+from .reference import COINCIDENT_EPS, refine_voted
 
 #: Elements of the (tasks, hypotheses, voters) residual tensor computed at a time.
 _CHUNK_ELEMENTS = 1 << 24
@@ -182,7 +182,9 @@ def vote_torch(kdf: Any, mask: Any, **kwargs) -> VoteResult:
         pts, rad = points.cpu().numpy(), radii.cpu().numpy()
         for t in np.flatnonzero(enough).tolist():
             n = int(counts[t])
-            winners[t], cov[t] = refine_winner(winners[t], pts[t, :n], rad[t, :n], inp.threshold)
+            winners[t], cov[t] = refine_voted(
+                winners[t], pts[t, :n], rad[t, :n], inp.threshold, inp.refine
+            )
         cov = cov.reshape(b, k, 2, 2)
     return inp.result(
         winners.reshape(b, k, 2), best_scores.reshape(b, k), counts.reshape(b, k), cov

@@ -1,8 +1,44 @@
-//! Least-squares refinement of a winning hypothesis on its inliers:
-//! minimise Σ (‖h − p‖ − D_p)² by Gauss-Newton, and report the 2×2 covariance of h.
+//! Least-squares refinement of a winning hypothesis, and the 2×2 covariance of the result.
+//!
+//! Two residuals ([`Refinement`]): the distance's own, ‖h − p‖ − D_p, on the winner's inliers
+//! ([`refine_winner`]), for fields whose errors are alike in pixels (analytic fields, noise of a
+//! fixed size); or its logarithm, ln ‖h − p‖ − ln D_p, over all voters with Cauchy weights
+//! ([`refine_log`]), for a network that regresses t = ln(D / r): its errors are alike in t, so in
+//! pixels they grow with the distance, and near voters should count for more.
 
+use crate::error::VoteError;
 use crate::Point;
 use nalgebra::{Matrix2, Vector2};
+
+/// Which refinement a vote runs on its winners.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Refinement {
+    Off,
+    /// Gauss-Newton on the distance residuals of the winner's inliers ([`refine_winner`]).
+    Distance,
+    /// Robust Gauss-Newton on log-distance residuals over all voters ([`refine_log`]).
+    Log,
+}
+
+impl Refinement {
+    /// The refinement named `name` ("none", "distance" or "log").
+    pub fn parse(name: &str) -> Result<Self, VoteError> {
+        match name {
+            "none" => Ok(Refinement::Off),
+            "distance" => Ok(Refinement::Distance),
+            "log" => Ok(Refinement::Log),
+            other => Err(VoteError::Parameter {
+                arg: "refine",
+                expected: "'none', 'distance' or 'log'",
+                got: format!("{other:?}"),
+            }),
+        }
+    }
+
+    pub fn is_on(self) -> bool {
+        self != Refinement::Off
+    }
+}
 
 const MAX_ITERATIONS: usize = 20;
 const STEP_TOLERANCE: f64 = 1e-10;
@@ -134,9 +170,165 @@ pub fn refine_winner(winner: Point, points: &[Point], radii: &[f64], threshold: 
     }
 }
 
+/// Scale of the log refinement's Cauchy weights, in log units: a voter whose distance is 10 %
+/// off the refined point's counts half.
+pub const LOG_SCALE: f64 = 0.1;
+
+/// Log residuals r, Cauchy weights w and Jacobian rows J = ∂r/∂h of the voters at h; voters at h
+/// itself (the gradient is undefined) and with D ≤ 0 (no logarithm) are left out.
+fn log_terms<'a>(
+    h: &'a Vector2<f64>,
+    points: &'a [Point],
+    radii: &'a [f64],
+) -> impl Iterator<Item = (f64, f64, Vector2<f64>)> + 'a {
+    points.iter().zip(radii).filter_map(move |(p, &d)| {
+        let diff = h - Vector2::new(p[0], p[1]);
+        let n2 = diff.norm_squared();
+        if n2 < 1e-24 || d <= 0.0 {
+            return None;
+        }
+        let r = 0.5 * n2.ln() - d.ln();
+        let u = r / LOG_SCALE;
+        Some((r, 1.0 / (1.0 + u * u), diff / n2))
+    })
+}
+
+/// The Cauchy cost Σ ln(1 + (r / LOG_SCALE)²) at h.
+fn log_cost(h: &Vector2<f64>, points: &[Point], radii: &[f64]) -> f64 {
+    log_terms(h, points, radii)
+        .map(|(r, _, _)| (r / LOG_SCALE).powi(2).ln_1p())
+        .sum()
+}
+
+/// Weighted normal equations Σ w J Jᵀ, Σ w J r, and Σ w, Σ w r² at h.
+fn log_normal_equations(
+    h: &Vector2<f64>,
+    points: &[Point],
+    radii: &[f64],
+) -> (Matrix2<f64>, Vector2<f64>, f64, f64) {
+    let mut jtj = Matrix2::zeros();
+    let mut jtr = Vector2::zeros();
+    let (mut sw, mut swr2) = (0.0, 0.0);
+    for (r, w, j) in log_terms(h, points, radii) {
+        jtj += j * j.transpose() * w;
+        jtr += j * (w * r);
+        sw += w;
+        swr2 += w * r * r;
+    }
+    (jtj, jtr, sw, swr2)
+}
+
+/// Refine `start` on all voters by iteratively reweighted Gauss-Newton on the log residuals
+/// ln ‖h − p‖ − ln D_p with Cauchy weights of scale [`LOG_SCALE`] (far-off voters fade out, so no
+/// inlier band is needed). The covariance is σ² (Jᵀ W J)⁻¹ with σ² = Σ w r² / (Σ w − 2).
+pub fn refine_log(start: Point, points: &[Point], radii: &[f64]) -> Refined {
+    let unrefined = Refined {
+        point: start,
+        covariance: UNDETERMINED,
+    };
+    if points.len() < 3 || !start[0].is_finite() || !start[1].is_finite() {
+        return unrefined;
+    }
+    let mut h = Vector2::new(start[0], start[1]);
+    let mut c = log_cost(&h, points, radii);
+    for _ in 0..MAX_ITERATIONS {
+        let (jtj, jtr, _, _) = log_normal_equations(&h, points, radii);
+        let Some(step) = jtj.try_inverse().map(|inv| -(inv * jtr)) else {
+            break;
+        };
+        let mut t = 1.0;
+        let mut accepted = false;
+        while t > 1e-4 {
+            let candidate = h + step * t;
+            let cc = log_cost(&candidate, points, radii);
+            if cc <= c {
+                h = candidate;
+                c = cc;
+                accepted = true;
+                break;
+            }
+            t *= 0.5;
+        }
+        if !accepted || step.norm() * t < STEP_TOLERANCE {
+            break;
+        }
+    }
+    let (jtj, _, sw, swr2) = log_normal_equations(&h, points, radii);
+    let eig = jtj.symmetric_eigenvalues();
+    if sw <= 2.0 || eig.min() <= 1e-9 * eig.max().max(1e-300) {
+        return unrefined;
+    }
+    let Some(inv) = jtj.try_inverse() else {
+        return unrefined;
+    };
+    let cov = inv * (swr2 / (sw - 2.0));
+    Refined {
+        point: [h[0], h[1]],
+        covariance: [[cov[(0, 0)], cov[(0, 1)]], [cov[(1, 0)], cov[(1, 1)]]],
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Voters on a grid around k with distances scaled by exp(noise): multiplicative noise, the
+    /// kind a network regressing ln D makes, plus `outliers` voters with random distances.
+    fn log_noisy(k: Point, noise: f64, outliers: usize) -> (Vec<Point>, Vec<f64>) {
+        let mut points = Vec::new();
+        let mut radii = Vec::new();
+        for i in 0..400usize {
+            let p = [(i % 20) as f64 * 3.0, (i / 20) as f64 * 3.0];
+            let d = ((p[0] - k[0]).powi(2) + (p[1] - k[1]).powi(2)).sqrt();
+            let e = noise * ((i * 7919 % 17) as f64 / 8.0 - 1.0);
+            radii.push(if i < outliers {
+                (i * 104729 % 50) as f64 + 1.0
+            } else {
+                d * e.exp()
+            });
+            points.push(p);
+        }
+        (points, radii)
+    }
+
+    #[test]
+    fn log_refinement_is_exact_on_exact_fields() {
+        let k: Point = [31.3, 27.8];
+        let (points, radii) = log_noisy(k, 0.0, 0);
+        let r = refine_log([32.5, 27.0], &points, &radii);
+        assert!((r.point[0] - k[0]).abs() < 1e-8 && (r.point[1] - k[1]).abs() < 1e-8);
+        assert!(r.covariance[0][0].abs() < 1e-12);
+    }
+
+    #[test]
+    fn log_refinement_ignores_outliers_and_beats_the_distance_one_on_relative_noise() {
+        let k: Point = [31.3, 27.8];
+        let (points, radii) = log_noisy(k, 0.05, 40);
+        let start = [32.0, 27.0];
+        let log = refine_log(start, &points, &radii);
+        let lin = refine_winner(start, &points, &radii, 2.0);
+        let err = |p: Point| ((p[0] - k[0]).powi(2) + (p[1] - k[1]).powi(2)).sqrt();
+        assert!(err(log.point) < 0.1, "{log:?}");
+        assert!(err(log.point) < err(lin.point), "{log:?} vs {lin:?}");
+        assert!(log.covariance[0][0] > 0.0 && log.covariance[1][1] > 0.0);
+    }
+
+    #[test]
+    fn log_refinement_leaves_undetermined_points() {
+        let r = refine_log([1.0, 2.0], &[[0.0, 0.0], [1.0, 0.0]], &[1.0, 1.0]);
+        assert_eq!(r.point, [1.0, 2.0]);
+        assert!(r.covariance[0][0].is_infinite());
+        let r = refine_log([1.0, 2.0], &[[0.0, 0.0], [1.0, 0.0], [2.0, 0.0]], &[0.0; 3]);
+        assert!(r.covariance[0][0].is_infinite(), "no voter has a logarithm");
+    }
+
+    #[test]
+    fn refinement_names_parse() {
+        assert_eq!(Refinement::parse("log").unwrap(), Refinement::Log);
+        assert_eq!(Refinement::parse("distance").unwrap(), Refinement::Distance);
+        assert!(!Refinement::parse("none").unwrap().is_on());
+        assert!(Refinement::parse("yes").is_err());
+    }
 
     #[test]
     fn recovers_keypoint_from_noisy_circles() {

@@ -4,7 +4,7 @@
 use crate::error::VoteError;
 use crate::hypotheses::triplet_hypotheses;
 use crate::preemptive::{preemptive_winner, stride_order};
-use crate::refine::refine_winner;
+use crate::refine::{refine_log, refine_winner, Refinement};
 use crate::rng::{sample_without_replacement, triplets, Purpose, Stream};
 use crate::score::{check_threshold, Voters};
 use crate::winner::select_winner;
@@ -58,7 +58,7 @@ pub struct VoteParams {
     pub n_triplets: usize,
     pub threshold: f64,
     pub max_distance: Option<f64>,
-    pub refine: bool,
+    pub refine: Refinement,
     pub seed: u64,
     pub strategy: Strategy,
 }
@@ -70,7 +70,7 @@ impl Default for VoteParams {
             n_triplets: 1024,
             threshold: 0.4,
             max_distance: None,
-            refine: false,
+            refine: Refinement::Off,
             seed: 0,
             strategy: Strategy::Exhaustive,
         }
@@ -255,7 +255,7 @@ pub fn vote_one(
             keypoint: [f64::NAN, f64::NAN],
             score: 0,
             n_voters: n as i64,
-            covariance: params.refine.then_some([[f64::NAN; 2]; 2]),
+            covariance: params.refine.is_on().then_some([[f64::NAN; 2]; 2]),
         });
     }
     let points: Vec<Point> = candidates
@@ -290,11 +290,14 @@ pub fn vote_one(
     };
     let winner = hyps[best];
 
-    let (keypoint, covariance) = if params.refine {
-        let r = refine_winner(winner, &points, &radii, params.threshold);
-        (r.point, Some(r.covariance))
-    } else {
-        (winner, None)
+    let refined = match params.refine {
+        Refinement::Off => None,
+        Refinement::Distance => Some(refine_winner(winner, &points, &radii, params.threshold)),
+        Refinement::Log => Some(refine_log(winner, &points, &radii)),
+    };
+    let (keypoint, covariance) = match refined {
+        Some(r) => (r.point, Some(r.covariance)),
+        None => (winner, None),
     };
     Ok(KeypointVote {
         keypoint,
@@ -368,7 +371,7 @@ mod tests {
         let params = VoteParams {
             n_voters: 200,
             n_triplets: 300,
-            refine: true,
+            refine: Refinement::Distance,
             ..Default::default()
         };
         let run = |t| {

@@ -7,6 +7,7 @@ mod errors;
 mod render;
 
 use errors::{run_detached, CoreError};
+use kdfvote_core::refine::Refinement;
 use kdfvote_core::{FieldShape, Point, Strategy, VoteParams};
 use numpy::{
     AllowTypeChange, IntoPyArray, PyArray1, PyArray2, PyArray3, PyArray4, PyArrayLike2,
@@ -104,7 +105,7 @@ fn vote<'py>(
     n_triplets: usize,
     threshold: f64,
     max_distance: Option<f64>,
-    refine: bool,
+    refine: &str,
     seed: u64,
     num_threads: Option<usize>,
     strategy: &str,
@@ -128,7 +129,7 @@ fn vote<'py>(
         n_triplets,
         threshold,
         max_distance,
-        refine,
+        refine: Refinement::parse(refine).map_err(CoreError)?,
         seed,
         strategy: Strategy::parse(strategy).map_err(CoreError)?,
     };
@@ -142,7 +143,7 @@ fn vote<'py>(
     let keypoints: Vec<f64> = results.iter().flat_map(|r| r.keypoint).collect();
     let scores: Vec<i64> = results.iter().map(|r| r.score).collect();
     let counts: Vec<i64> = results.iter().map(|r| r.n_voters).collect();
-    let covariance = if refine {
+    let covariance = if params.refine.is_on() {
         let c: Vec<f64> = results
             .iter()
             .flat_map(|r| {
