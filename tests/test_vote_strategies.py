@@ -129,10 +129,22 @@ class TestPreemptive:
                 n_triplets=10,
                 threshold=0.4,
                 max_distance=None,
-                refine=False,
+                refine="none",
                 seed=0,
                 num_threads=None,
                 strategy="fast",
+            )
+        with pytest.raises(ValueError, match="refine"):  # the core checks its own names too
+            kdfvote._core.vote(
+                kdf[None],
+                mask[None].astype(np.uint8),
+                n_voters=10,
+                n_triplets=10,
+                threshold=0.4,
+                max_distance=None,
+                refine="yes",
+                seed=0,
+                num_threads=None,
             )
 
     def test_torch_backend_refuses_preemptive(self):

@@ -75,24 +75,103 @@ pub fn count(v: &KernelVoters, hyps: &[[f32; 2]], out: &mut [u32]) {
 
 /// [`count`] on a given ISA (tests compare the paths). An ISA the CPU lacks falls back to portable.
 pub fn count_on(isa: Isa, v: &KernelVoters, hyps: &[[f32; 2]], out: &mut [u32]) {
-    assert_eq!(hyps.len(), out.len());
+    count_range_on(isa, v, 0..v.len(), hyps, out)
+}
+
+/// Inlier counts of `hyps` among the voters in `range` only (a block of the preemptive vote).
+/// The range must start at a multiple of [`LANES`] and end at one or at the padded end.
+pub fn count_range(
+    v: &KernelVoters,
+    range: std::ops::Range<usize>,
+    hyps: &[[f32; 2]],
+    out: &mut [u32],
+) {
+    count_range_on(detect(), v, range, hyps, out)
+}
+
+/// Loose and tight counts of `hyps` on the voters in `range` in one pass: `loose` and `tight`
+/// are layouts of the same voters (same coordinates, other bounds), so d² is computed once for
+/// both. Counts go to `loose_out` and `tight_out`. `range` as in [`count_range`].
+pub fn count_range_pair(
+    loose: &KernelVoters,
+    tight: &KernelVoters,
+    range: std::ops::Range<usize>,
+    hyps: &[[f32; 2]],
+    loose_out: &mut [u32],
+    tight_out: &mut [u32],
+) {
+    count_range_pair_on(detect(), loose, tight, range, hyps, loose_out, tight_out)
+}
+
+fn count_range_pair_on(
+    isa: Isa,
+    loose: &KernelVoters,
+    tight: &KernelVoters,
+    range: std::ops::Range<usize>,
+    hyps: &[[f32; 2]],
+    loose_out: &mut [u32],
+    tight_out: &mut [u32],
+) {
+    assert_eq!(hyps.len(), loose_out.len());
+    assert_eq!(hyps.len(), tight_out.len());
+    assert_eq!(loose.len(), tight.len(), "layouts of the same voters");
+    #[cfg(target_arch = "x86_64")]
+    {
+        if isa == Isa::Avx512 && std::arch::is_x86_feature_detected!("avx512f") {
+            let end = checked_range(loose, &range);
+            // SAFETY: the CPU supports AVX-512F, checked just above.
+            return unsafe {
+                x86::count_pair_avx512(loose, tight, range.start, end, hyps, loose_out, tight_out)
+            };
+        }
+    }
+    // Elsewhere two passes on the best ISA (AVX2 has too few registers for both at once).
+    count_range_on(isa, loose, range.clone(), hyps, loose_out);
+    count_range_on(isa, tight, range, hyps, tight_out);
+}
+
+/// The end of `range` rounded up to a whole SIMD step, after checking that the range is a
+/// block of whole steps (a range may end inside a step only where the rest is padding, which
+/// never counts).
+fn checked_range(v: &KernelVoters, range: &std::ops::Range<usize>) -> usize {
     assert_eq!(v.len() % LANES, 0, "voters must be padded");
+    let end = range.end.next_multiple_of(LANES);
+    assert!(
+        range.start.is_multiple_of(LANES)
+            && range.start <= range.end
+            && end <= v.len()
+            && v.lo2[range.end..end].iter().all(|&lo| lo == f32::INFINITY),
+        "range {range:?} is not a block of whole SIMD steps within {} voters",
+        v.len()
+    );
+    end
+}
+
+fn count_range_on(
+    isa: Isa,
+    v: &KernelVoters,
+    range: std::ops::Range<usize>,
+    hyps: &[[f32; 2]],
+    out: &mut [u32],
+) {
+    assert_eq!(hyps.len(), out.len());
+    let (start, end) = (range.start, checked_range(v, &range));
     #[cfg(target_arch = "x86_64")]
     {
         if isa == Isa::Avx512 && std::arch::is_x86_feature_detected!("avx512f") {
             // SAFETY: the CPU supports AVX-512F, checked just above.
-            return unsafe { x86::count_avx512(v, hyps, out) };
+            return unsafe { x86::count_avx512(v, start, end, hyps, out) };
         }
         if isa != Isa::Portable
             && std::arch::is_x86_feature_detected!("avx2")
             && std::arch::is_x86_feature_detected!("fma")
         {
             // SAFETY: the CPU supports AVX2 and FMA, checked just above.
-            return unsafe { x86::count_avx2(v, hyps, out) };
+            return unsafe { x86::count_avx2(v, start, end, hyps, out) };
         }
     }
     let _ = isa;
-    count_portable(v, hyps, out)
+    count_portable(v, start, end, hyps, out)
 }
 
 /// Groups of [`GROUP`] hypotheses; the last is filled with NaN, which no voter supports.
@@ -105,14 +184,14 @@ fn groups(hyps: &[[f32; 2]]) -> impl Iterator<Item = [[f32; 2]; GROUP]> + '_ {
     })
 }
 
-fn count_portable(v: &KernelVoters, hyps: &[[f32; 2]], out: &mut [u32]) {
+fn count_portable(v: &KernelVoters, start: usize, end: usize, hyps: &[[f32; 2]], out: &mut [u32]) {
     for (g, o) in groups(hyps).zip(out.chunks_mut(GROUP)) {
         let mut acc = [[0u32; LANES]; GROUP];
-        for (((x, y), lo), hi) in
-            v.x.chunks_exact(LANES)
-                .zip(v.y.chunks_exact(LANES))
-                .zip(v.lo2.chunks_exact(LANES))
-                .zip(v.hi2.chunks_exact(LANES))
+        for (((x, y), lo), hi) in v.x[start..end]
+            .chunks_exact(LANES)
+            .zip(v.y[start..end].chunks_exact(LANES))
+            .zip(v.lo2[start..end].chunks_exact(LANES))
+            .zip(v.hi2[start..end].chunks_exact(LANES))
         {
             for j in 0..GROUP {
                 for l in 0..LANES {
@@ -136,15 +215,21 @@ mod x86 {
 
     /// 16 f32 lanes; the inlier test is a mask compare and a masked increment.
     #[target_feature(enable = "avx512f")]
-    pub(super) unsafe fn count_avx512(v: &KernelVoters, hyps: &[[f32; 2]], out: &mut [u32]) {
+    pub(super) unsafe fn count_avx512(
+        v: &KernelVoters,
+        start: usize,
+        end: usize,
+        hyps: &[[f32; 2]],
+        out: &mut [u32],
+    ) {
         let one = _mm512_set1_epi32(1);
         for (g, o) in groups(hyps).zip(out.chunks_mut(GROUP)) {
             let hx: [__m512; GROUP] = std::array::from_fn(|j| _mm512_set1_ps(g[j][0]));
             let hy: [__m512; GROUP] = std::array::from_fn(|j| _mm512_set1_ps(g[j][1]));
             let mut acc = [_mm512_setzero_si512(); GROUP];
-            let mut i = 0;
-            while i < v.len() {
-                // SAFETY: i + LANES <= len, the four arrays have the same (padded) length.
+            let mut i = start;
+            while i < end {
+                // SAFETY: i + LANES <= end <= len, the four arrays have the same (padded) length.
                 let (x, y, lo, hi) = unsafe {
                     (
                         _mm512_loadu_ps(v.x.as_ptr().add(i)),
@@ -169,18 +254,81 @@ mod x86 {
         }
     }
 
+    /// Loose and tight counts in one pass: d² once, compared with both layouts' bounds.
+    #[target_feature(enable = "avx512f")]
+    pub(super) unsafe fn count_pair_avx512(
+        loose: &KernelVoters,
+        tight: &KernelVoters,
+        start: usize,
+        end: usize,
+        hyps: &[[f32; 2]],
+        loose_out: &mut [u32],
+        tight_out: &mut [u32],
+    ) {
+        let one = _mm512_set1_epi32(1);
+        let outs = loose_out.chunks_mut(GROUP).zip(tight_out.chunks_mut(GROUP));
+        for (g, (lo_o, ti_o)) in groups(hyps).zip(outs) {
+            let hx: [__m512; GROUP] = std::array::from_fn(|j| _mm512_set1_ps(g[j][0]));
+            let hy: [__m512; GROUP] = std::array::from_fn(|j| _mm512_set1_ps(g[j][1]));
+            let mut acc_l = [_mm512_setzero_si512(); GROUP];
+            let mut acc_t = [_mm512_setzero_si512(); GROUP];
+            let mut i = start;
+            while i < end {
+                // SAFETY: i + LANES <= end <= len; both layouts have the same (padded) length.
+                let (x, y, lo_l, hi_l, lo_t, hi_t) = unsafe {
+                    (
+                        _mm512_loadu_ps(loose.x.as_ptr().add(i)),
+                        _mm512_loadu_ps(loose.y.as_ptr().add(i)),
+                        _mm512_loadu_ps(loose.lo2.as_ptr().add(i)),
+                        _mm512_loadu_ps(loose.hi2.as_ptr().add(i)),
+                        _mm512_loadu_ps(tight.lo2.as_ptr().add(i)),
+                        _mm512_loadu_ps(tight.hi2.as_ptr().add(i)),
+                    )
+                };
+                for j in 0..GROUP {
+                    let dx = _mm512_sub_ps(hx[j], x);
+                    let dy = _mm512_sub_ps(hy[j], y);
+                    let d2 = _mm512_fmadd_ps(dy, dy, _mm512_mul_ps(dx, dx));
+                    let in_l = _mm512_mask_cmp_ps_mask::<_CMP_LT_OQ>(
+                        _mm512_cmp_ps_mask::<_CMP_GT_OQ>(d2, lo_l),
+                        d2,
+                        hi_l,
+                    );
+                    let in_t = _mm512_mask_cmp_ps_mask::<_CMP_LT_OQ>(
+                        _mm512_cmp_ps_mask::<_CMP_GT_OQ>(d2, lo_t),
+                        d2,
+                        hi_t,
+                    );
+                    acc_l[j] = _mm512_mask_add_epi32(acc_l[j], in_l, acc_l[j], one);
+                    acc_t[j] = _mm512_mask_add_epi32(acc_t[j], in_t, acc_t[j], one);
+                }
+                i += LANES;
+            }
+            for j in 0..lo_o.len() {
+                lo_o[j] = _mm512_reduce_add_epi32(acc_l[j]) as u32;
+                ti_o[j] = _mm512_reduce_add_epi32(acc_t[j]) as u32;
+            }
+        }
+    }
+
     /// 8 f32 lanes; a passing compare is all ones (-1), so subtracting it counts.
     #[target_feature(enable = "avx2,fma")]
-    pub(super) unsafe fn count_avx2(v: &KernelVoters, hyps: &[[f32; 2]], out: &mut [u32]) {
+    pub(super) unsafe fn count_avx2(
+        v: &KernelVoters,
+        start: usize,
+        end: usize,
+        hyps: &[[f32; 2]],
+        out: &mut [u32],
+    ) {
         const W: usize = 8;
         debug_assert_eq!(LANES % W, 0);
         for (g, o) in groups(hyps).zip(out.chunks_mut(GROUP)) {
             let hx: [__m256; GROUP] = std::array::from_fn(|j| _mm256_set1_ps(g[j][0]));
             let hy: [__m256; GROUP] = std::array::from_fn(|j| _mm256_set1_ps(g[j][1]));
             let mut acc = [_mm256_setzero_si256(); GROUP];
-            let mut i = 0;
-            while i < v.len() {
-                // SAFETY: i + W <= len (len is a multiple of LANES, a multiple of W).
+            let mut i = start;
+            while i < end {
+                // SAFETY: i + W <= end <= len (start and end are multiples of LANES, so of W).
                 let (x, y, lo, hi) = unsafe {
                     (
                         _mm256_loadu_ps(v.x.as_ptr().add(i)),
@@ -255,6 +403,66 @@ mod tests {
             count_on(isa, &v, &hyps, &mut got);
             assert_eq!(got, want, "{isa:?}");
         }
+    }
+
+    #[test]
+    fn a_range_counts_only_its_voters() {
+        let v = voters(77); // padded to 80: blocks [0, 32), [32, 64), [64, 77)
+        let hyps: Vec<[f32; 2]> = (0..5).map(|i| [i as f32 * 0.9 - 2.0, 0.7]).collect();
+        for isa in [Isa::Avx512, Isa::Avx2, Isa::Portable] {
+            let mut total = vec![0u32; hyps.len()];
+            for range in [0..32, 32..64, 64..77] {
+                let mut got = vec![0; hyps.len()];
+                count_range_on(isa, &v, range.clone(), &hyps, &mut got);
+                for (j, &h) in hyps.iter().enumerate() {
+                    let want = range
+                        .clone()
+                        .filter(|&i| {
+                            let (dx, dy) = (h[0] - v.x[i], h[1] - v.y[i]);
+                            let d2 = dx * dx + dy * dy;
+                            d2 > v.lo2[i] && d2 < v.hi2[i]
+                        })
+                        .count() as u32;
+                    assert_eq!(got[j], want, "{isa:?} {range:?}");
+                    total[j] += got[j];
+                }
+            }
+            let mut all = vec![0; hyps.len()];
+            count_on(isa, &v, &hyps, &mut all);
+            assert_eq!(total, all);
+        }
+    }
+
+    #[test]
+    fn pair_counts_are_the_two_layouts_counts() {
+        let loose = voters(77);
+        let mut tight = loose.clone();
+        for (lo, hi) in tight.lo2.iter_mut().zip(tight.hi2.iter_mut()).take(77) {
+            (*lo, *hi) = (*lo + 0.3, *hi - 0.3);
+        }
+        let hyps: Vec<[f32; 2]> = (0..9).map(|i| [i as f32 * 0.61 - 2.5, 0.9]).collect();
+        for isa in [Isa::Avx512, Isa::Avx2, Isa::Portable] {
+            for range in [0..32, 32..77, 0..77] {
+                let (mut l, mut t) = (vec![0; 9], vec![0; 9]);
+                count_range_pair_on(isa, &loose, &tight, range.clone(), &hyps, &mut l, &mut t);
+                let (mut wl, mut wt) = (vec![0; 9], vec![0; 9]);
+                count_range_on(Isa::Portable, &loose, range.clone(), &hyps, &mut wl);
+                count_range_on(Isa::Portable, &tight, range.clone(), &hyps, &mut wt);
+                assert_eq!((l, t), (wl, wt), "{isa:?} {range:?}");
+            }
+        }
+    }
+
+    #[test]
+    #[should_panic(expected = "not a block")]
+    fn a_range_off_the_simd_steps_is_refused() {
+        count_range(&voters(77), 3..32, &[[0.0, 0.0]], &mut [0]);
+    }
+
+    #[test]
+    #[should_panic(expected = "not a block")]
+    fn a_range_ending_inside_a_step_of_real_voters_is_refused() {
+        count_range(&voters(77), 0..40, &[[0.0, 0.0]], &mut [0]);
     }
 
     #[test]

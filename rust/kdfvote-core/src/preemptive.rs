@@ -8,6 +8,7 @@
 //! so `kdfvote.reference` reproduces the schedule.
 
 use crate::error::VoteError;
+use crate::kernel::LANES;
 use crate::score::Voters;
 use crate::vote::try_vec;
 use crate::winner::select_winner;
@@ -16,9 +17,10 @@ use crate::Point;
 /// Hypotheses left when the halving stops; they are scored on every voter.
 pub const FINAL_SURVIVORS: usize = 8;
 
-/// Voters per block: N / 32, at least 64 (so that a block's counts mean something).
+/// Voters per block: N / 32, at least 64 (so that a block's counts mean something), rounded up
+/// to whole SIMD steps of the f32 kernel.
 pub fn block_size(n: usize) -> usize {
-    n.div_ceil(32).max(64)
+    n.div_ceil(32).max(64).next_multiple_of(LANES)
 }
 
 fn gcd(mut a: usize, mut b: usize) -> usize {
@@ -44,6 +46,43 @@ pub fn stride_order(n: usize) -> Vec<usize> {
         .collect()
 }
 
+/// Keep the `keep` best of `survivors` (ascending indices) by partial count, ties to the lower
+/// index, in place and still ascending: a histogram of the counts (small integers) finds the
+/// cutoff count in linear time, no sort or selection by key.
+fn keep_best(survivors: &mut Vec<u32>, partial: &[i64], keep: usize, histogram: &mut Vec<u32>) {
+    if keep >= survivors.len() {
+        return;
+    }
+    let top = survivors
+        .iter()
+        .map(|&i| partial[i as usize])
+        .max()
+        .unwrap_or(0);
+    histogram.clear();
+    histogram.resize(top as usize + 1, 0);
+    for &i in survivors.iter() {
+        histogram[partial[i as usize] as usize] += 1;
+    }
+    // The cutoff: fewer than `keep` survivors count more than it, at least `keep` at least it.
+    let (mut cutoff, mut above) = (top as usize, 0usize);
+    while above + (histogram[cutoff] as usize) < keep {
+        above += histogram[cutoff] as usize;
+        cutoff -= 1;
+    }
+    let mut at_cutoff = keep - above; // those counting exactly the cutoff: the lowest indices
+    survivors.retain(|&i| {
+        let p = partial[i as usize] as usize;
+        if p > cutoff {
+            true
+        } else if p == cutoff && at_cutoff > 0 {
+            at_cutoff -= 1;
+            true
+        } else {
+            false
+        }
+    });
+}
+
 /// The winner among `hyps` under preemptive scoring: (index, exact inlier count on all voters).
 /// `points` and `radii` must already be in [`stride_order`].
 pub fn preemptive_winner(
@@ -54,32 +93,33 @@ pub fn preemptive_winner(
 ) -> Result<(usize, i64), VoteError> {
     let n = points.len();
     let block = block_size(n);
+    // One layout, loose and tight, for every block and the final round: a block is a range of it.
+    let voters = Voters::new(points, radii, threshold);
+    let tight = voters.tight_layout();
     let mut survivors: Vec<u32> = try_vec(hyps.len(), "n_triplets")?;
     survivors.extend(0..hyps.len() as u32);
     let mut partial: Vec<i64> = try_vec(hyps.len(), "n_triplets")?;
     partial.resize(hyps.len(), 0);
+    let mut h: Vec<Point> = try_vec(hyps.len(), "n_triplets")?;
+    let mut counts: Vec<i64> = try_vec(hyps.len(), "n_triplets")?;
+    let mut histogram: Vec<u32> = Vec::new();
     let mut start = 0;
     while survivors.len() > FINAL_SURVIVORS && start < n {
         let end = (start + block).min(n);
-        // Each block's voters in the f32 kernel's layout; `scores` is exact (f64 where the
-        // kernel's loose and tight counts disagree), so the schedule is the reference's.
-        let voters = Voters::new(&points[start..end], &radii[start..end], threshold);
-        let mut h: Vec<Point> = try_vec(survivors.len(), "n_triplets")?;
+        // Exact counts (f64 where the kernel's loose and tight counts disagree), so the schedule
+        // is the reference's.
+        h.clear();
         h.extend(survivors.iter().map(|&i| hyps[i as usize]));
-        for (&i, c) in survivors.iter().zip(voters.scores(&h)) {
+        counts.clear();
+        counts.resize(h.len(), 0);
+        voters.range_scores(tight.as_ref(), start..end, &h, &mut counts);
+        for (&i, &c) in survivors.iter().zip(&counts) {
             partial[i as usize] += c;
         }
-        // The better half by partial count (ties: lower index), kept in index order.
         let keep = survivors.len().div_ceil(2).max(FINAL_SURVIVORS);
-        if keep < survivors.len() {
-            survivors
-                .select_nth_unstable_by_key(keep, |&i| (std::cmp::Reverse(partial[i as usize]), i));
-            survivors.truncate(keep);
-        }
-        survivors.sort_unstable();
+        keep_best(&mut survivors, &partial, keep, &mut histogram);
         start = end;
     }
-    let voters = Voters::new(points, radii, threshold);
     let last: Vec<Point> = survivors.iter().map(|&i| hyps[i as usize]).collect();
     // Exact counts first (no square roots): only the survivors with the top count need fits.
     let exact: Vec<u32> = last

@@ -192,6 +192,46 @@ impl Voters {
             .for_each(|(o, h)| self.kernel_counts(&self.loose, h, o));
     }
 
+    /// The tight f32 layout (bounds narrowed by the margin) for [`Voters::range_scores`]; None
+    /// when the voters are scored in f64 only.
+    pub fn tight_layout(&self) -> Option<KernelVoters> {
+        self.margin.as_ref().map(|_| self.kernel_voters(-1.0))
+    }
+
+    /// Exact counts of `hyps` on the voters in `range` (a block: it starts at a multiple of
+    /// [`kernel::LANES`] and ends at one or at the last voter), in parallel on the current pool:
+    /// the f32 kernel with loose and `tight` bounds, the f64 test where they disagree.
+    pub fn range_scores(
+        &self,
+        tight: Option<&KernelVoters>,
+        range: std::ops::Range<usize>,
+        hyps: &[Point],
+        out: &mut [i64],
+    ) {
+        assert_eq!(hyps.len(), out.len());
+        let Some(tight) = tight.filter(|_| self.margin.is_some()) else {
+            out.par_iter_mut()
+                .zip(hyps.par_iter())
+                .for_each(|(o, &h)| *o = self.count_range(h, range.start, range.end));
+            return;
+        };
+        out.par_chunks_mut(HYPOTHESES_PER_TASK)
+            .zip(hyps.par_chunks(HYPOTHESES_PER_TASK))
+            .for_each(|(o, h)| {
+                let rel: Vec<[f32; 2]> = h.iter().map(|&h| self.relative(h)).collect();
+                let mut lo = vec![0u32; h.len()];
+                let mut hi = vec![0u32; h.len()];
+                kernel::count_range_pair(&self.loose, tight, range.clone(), &rel, &mut hi, &mut lo);
+                for j in 0..h.len() {
+                    o[j] = if lo[j] == hi[j] {
+                        lo[j] as i64
+                    } else {
+                        self.count_range(h[j], range.start, range.end)
+                    };
+                }
+            });
+    }
+
     /// Exact scores of many hypotheses, in parallel on the current rayon pool: the f32 kernel with
     /// loose and tight bounds, and the f64 test for the hypotheses where they disagree.
     pub fn scores(&self, hyps: &[Point]) -> Vec<i64> {
