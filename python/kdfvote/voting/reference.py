@@ -345,7 +345,8 @@ def preemptive_winner(
     hyps: np.ndarray, points: np.ndarray, radii: np.ndarray, threshold: float
 ) -> tuple[int, int]:
     """Nistér's preemptive scoring over voters already in :func:`stride_order`: blocks of
-    max(64, ceil(N / 32)) voters rounded up to a multiple of 16 (the f32 kernel's SIMD step), the better half (by partial count, then index) survives each,
+    max(64, ceil(N / 32)) voters rounded up to a multiple of 16 (the f32 kernel's SIMD step),
+    the better half (by partial count, then index) survives each,
     until 8 are left; :func:`select_winner` picks among those on every voter.
 
     Returns:
