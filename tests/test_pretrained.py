@@ -1,10 +1,11 @@
 """The shipped swab model: image -> network -> vote -> axis pose on held-out toy scenes.
 
-The seeds here are used nowhere else (training used 0, the validation split 2000, the demo
-31337). The bounds guard the model that ships today: on these 24 scenes every scene has all
-reprojected keypoints within 5 px and the median of each scene's largest error is 2.2 px (on 100
-other held-out scenes, seed 4242: 91 % and 2.35 px). Issue 8's median bar (under 2 px) is NOT met
-yet: the model needs more training (docs/training.md, "The shipped swab model").
+The seeds here are used nowhere else (training used 0 and 1, the validation split 2000, the demo
+31337). The bounds are issue 8's bar: at least 90 % of scenes with every reprojected keypoint
+within 5 px, and a median of each scene's largest error under 2 px. The model that ships today
+gets 100 % and 1.68 px on these 24 scenes (on 100 other held-out scenes, seed 4242: 97 % and
+1.67 px), with the vote refined on log distances (``refine="log"``, the estimator's default for
+distance networks; refined in pixels the same weights got 91 % and 2.35 px on seed 4242).
 """
 
 from __future__ import annotations
@@ -53,8 +54,8 @@ def test_held_out_scenes(est):
             ]
         )
     worst = np.asarray(worst)
-    assert np.mean(worst < 5.0) >= 0.8, worst
-    assert np.median(worst) < 3.0, worst
+    assert np.mean(worst < 5.0) >= 0.9, worst
+    assert np.median(worst) < 2.0, worst
 
 
 def test_demo_writes_pictures(tmp_path, capsys):

@@ -43,7 +43,12 @@ fn main() {
         width: w,
     };
     let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(1)
+        .num_threads(
+            std::env::var("THREADS")
+                .ok()
+                .and_then(|t| t.parse().ok())
+                .unwrap_or(1),
+        )
         .build()
         .unwrap();
     if let Some(n) = std::env::args()
