@@ -56,6 +56,13 @@ def test_defaults_come_from_the_checkpoint(item):
     est = PoseEstimator(_fake_network(item, crop="object"))
     assert est.input_size == (128, 128)
     assert PoseEstimator(_fake_network(item), max_distance=None).max_distance is None
+    # vote settings tuned on a val split (weights files carry them) come first; arguments win
+    tuned = _fake_network(item)
+    tuned.checkpoint_meta["vote"] = {"max_distance": 40.0, "threshold": 2.0}
+    est = PoseEstimator(tuned)
+    assert est.max_distance == 40.0 and est.pose_kwargs == {"threshold": 2.0}
+    est = PoseEstimator(tuned, max_distance=None, threshold=1.0)
+    assert est.max_distance is None and est.pose_kwargs == {"threshold": 1.0}
 
 
 def test_fields_beyond_the_limit_do_not_change_the_pose(item):

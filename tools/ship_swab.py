@@ -3,12 +3,12 @@
     python tools/ship_swab.py runs/swab-distance/checkpoint.pt \
         --log runs/swab-distance/metrics.jsonl --out python/kdfvote/pretrained/swab.pt
 
-1. picks the distance vote's inlier threshold on the validation split (``SwabDataset.split("val")``,
-   never the test seeds): the one with the most scenes whose reprojected keypoints are all within
-   5 px, then the lowest median;
+1. picks the distance vote's inlier threshold and limit (``--thresholds`` x ``--max-distances``)
+   on the validation split (``SwabDataset.split("val")``, never the test seeds): the pair with
+   the most scenes whose reprojected keypoints are all within 5 px, then the lowest median;
 2. measures the int8/float16 weights' accuracy on the same split (what users get);
-3. writes the weights (:func:`kdfvote.weights.save_weights`, int8) with that threshold as the vote
-   default (``meta["vote"]``) and the training facts (``meta["trained"]``: steps, images, wall
+3. writes the weights (:func:`kdfvote.weights.save_weights`, int8) with those settings as the vote's
+   defaults (``meta["vote"]``) and the training facts (``meta["trained"]``: steps, images, wall
    time from the log, the command, the val accuracy).
 """
 
@@ -77,6 +77,13 @@ def main(argv=None) -> int:
     ap.add_argument("--log", type=Path, default=None)
     ap.add_argument("--n", type=int, default=100, help="validation scenes")
     ap.add_argument("--thresholds", type=float, nargs="+", default=[0.4, 0.8, 1.5])
+    ap.add_argument(
+        "--max-distances",
+        type=float,
+        nargs="+",
+        default=None,
+        help="vote limits to try (default: only the one the network was trained with)",
+    )
     args = ap.parse_args(argv)
 
     import torch
@@ -88,13 +95,20 @@ def main(argv=None) -> int:
     model = load_model(args.checkpoint)
     meta = dict(model.checkpoint_meta)
     field = getattr(model, "field", "distance")
+    trained_limit = (meta.get("config") or {}).get("max_distance")
+    grid: list[dict] = [{}]
+    if field == "distance":
+        limits = args.max_distances or [trained_limit]
+        grid = [
+            {"threshold": th, "max_distance": md} for th in args.thresholds for md in limits
+        ]
     tried = {}
-    for th in args.thresholds if field == "distance" else [None]:
-        kw = {} if th is None else {"threshold": th}
-        tried[str(th)] = val_accuracy(PoseEstimator(model, **kw), args.n)
-        print(f"threshold {th}: {tried[str(th)]}", flush=True)
+    for kw in grid:
+        key = json.dumps(kw, sort_keys=True)
+        tried[key] = val_accuracy(PoseEstimator(model, **kw), args.n)
+        print(f"{kw}: {tried[key]}", flush=True)
     best = max(tried, key=lambda k: (tried[k]["within_5px"], -tried[k]["median_max_px"]))
-    meta["vote"] = {} if best == "None" else {"threshold": float(best)}
+    meta["vote"] = json.loads(best)
     with tempfile.TemporaryDirectory() as tmp:
         probe = Path(tmp) / "w.pt"
         save_weights(probe, model, meta, int8=True)
@@ -106,7 +120,7 @@ def main(argv=None) -> int:
         "config": meta.get("config"),
         "val": shipped,
         "val_float32": tried[best],
-        "thresholds_tried": tried,
+        "vote_settings_tried": tried,
         "machine": f"{platform.machine()} {os.cpu_count()} CPUs, torch {torch.__version__}",
     }
     save_weights(args.out, model, meta, int8=True)

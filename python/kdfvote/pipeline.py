@@ -245,8 +245,9 @@ class PoseEstimator:
         input_size: (H, W) to crop and resize to (default: from the checkpoint; None with
             ``crop="window"``).
         mask_threshold: mask probability above which a pixel votes.
-        max_distance: the distance vote's limit in pixels; default the checkpoint's (None: all
-            predicted-mask pixels vote).
+        max_distance: the distance vote's limit in pixels; default the one tuned for the
+            network on its validation split (``meta["vote"]``), else the limit it was trained
+            with (None: all predicted-mask pixels vote).
         r: decode t = log(D / r) with this r (default: the network's).
         bf16: run the network in bf16 autocast on the CPU. None (the default) runs float32: bf16
             is 1.6-2x faster here, but the vote amplifies its small field differences (the
@@ -291,8 +292,11 @@ class PoseEstimator:
         if input_size is _FROM_MODEL:
             input_size = None if self.crop == "window" else meta.get("input_size")
         self.input_size = tuple(int(v) for v in input_size) if input_size else None
-        if max_distance is _FROM_MODEL:
-            max_distance = config.get("max_distance") if self.field == "distance" else None
+        vote_meta = dict(meta.get("vote") or {})
+        if max_distance is _FROM_MODEL:  # the vote's tuned limit, else the training limit
+            trained_limit = vote_meta.get("max_distance", config.get("max_distance"))
+            max_distance = trained_limit if self.field == "distance" else None
+        vote_meta.pop("max_distance", None)
         if max_distance is not None and not float(max_distance) > 0:
             raise ValueError(f"max_distance: expected > 0 pixels or None, got {max_distance!r}")
         self.max_distance = None if max_distance is None else float(max_distance)
@@ -302,7 +306,7 @@ class PoseEstimator:
         self.solver = pose_kwargs.pop("solver", None) or solver_for(self.keypoints_3d)
         # vote settings tuned for this network on its validation split (weights files may
         # carry them, e.g. a wider inlier threshold for learned fields); arguments win
-        for key, value in (meta.get("vote") or {}).items():
+        for key, value in vote_meta.items():
             pose_kwargs.setdefault(key, value)
         self.pose_kwargs = pose_kwargs
 
