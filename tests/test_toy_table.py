@@ -69,3 +69,35 @@ def test_cli_writes_the_json(tmp_path, capsys):
 def test_trained_needs_checkpoints():
     with pytest.raises(ValueError, match="distance_ckpt"):
         toy_table(ToySettings(fields="trained", n=1), progress=False)
+
+
+def test_noisy_uses_the_papers_threshold_and_the_weighted_pose():
+    r = toy_table(ToySettings(n=2, seed=77), progress=False)
+    assert r["settings"]["threshold"] == 0.4 and r["settings"]["distance_refine"] == "distance"
+    assert r["settings"]["weighted"] is True
+
+
+def test_trained_uses_the_networks_vote_settings(tmp_path):
+    """--fields trained votes as PoseEstimator does: the threshold and limit tuned for the
+    network (its meta["vote"]), log-distance refinement, the covariance-weighted axis pose."""
+    require("torch")
+    from kdfvote.model import KDFNet, load_model
+    from kdfvote.weights import pretrained_path, save_weights
+
+    distance = str(pretrained_path("swab"))
+    tuned = load_model(distance).checkpoint_meta["vote"]
+    meta = dict(load_model(distance).checkpoint_meta)
+    meta["config"] = {**meta["config"], "field": "direction"}
+    meta.pop("vote")
+    direction = tmp_path / "direction.pt"  # an untrained direction network: settings only
+    save_weights(direction, KDFNet(4, field="direction"), meta)
+    r = toy_table(
+        ToySettings(
+            fields="trained", n=1, seed=77, distance_ckpt=distance, direction_ckpt=str(direction)
+        ),
+        progress=False,
+    )
+    st = r["settings"]
+    assert st["threshold"] == tuned["threshold"] and st["max_distance"] == tuned["max_distance"]
+    assert st["distance_refine"] == "log" and st["weighted"] is True
+    assert r["at_px"]["5"]["distance"]["mask"] == 1.0  # the shipped model on an easy scene

@@ -99,9 +99,7 @@ def main(argv=None) -> int:
     grid: list[dict] = [{}]
     if field == "distance":
         limits = args.max_distances or [trained_limit]
-        grid = [
-            {"threshold": th, "max_distance": md} for th in args.thresholds for md in limits
-        ]
+        grid = [{"threshold": th, "max_distance": md} for th in args.thresholds for md in limits]
     tried = {}
     for kw in grid:
         key = json.dumps(kw, sort_keys=True)

@@ -46,6 +46,9 @@ PAPER = {
 
 THRESHOLDS = (1.0, 2.0, 5.0)
 
+#: The paper's inlier threshold of the distance vote (px).
+PAPER_THRESHOLD = 0.4
+
 
 @dataclass
 class ToySettings:
@@ -60,12 +63,17 @@ class ToySettings:
         outliers: fraction of garbage pixels.
         cos_threshold: the direction vote's inlier cosine (PVNet's default 0.99).
         tight_cos_threshold: a tighter one, reported beside it (the gap depends on it).
-        n_voters, n_triplets, threshold: the distance vote's settings (the paper's).
+        n_voters, n_triplets: the distance vote's settings (the paper's).
+        threshold: the distance vote's inlier threshold; None: the paper's 0.4 px for "noisy",
+            for "trained" the one tuned for the network on its val split (its ``meta["vote"]``,
+            what ``PoseEstimator`` uses), else 0.4.
         refine: refine both votes' winners: least squares over their inliers, and for trained
             distance fields on log-distance residuals (``refine="log"``, what ``PoseEstimator``
             does: the network regresses ln D).
         max_distance: the distance vote's limit (None: every mask pixel votes); "trained" takes
-            the checkpoint's when this is None.
+            the network's when this is None (tuned, else the training limit).
+        weighted: weight the axis pose by the votes' keypoint covariances (``PoseEstimator``'s
+            default; needs ``refine``).
         distance_ckpt, direction_ckpt: the networks of "trained".
         vote_seed: the votes' seed.
     """
@@ -81,9 +89,10 @@ class ToySettings:
     tight_cos_threshold: float = 0.999
     n_voters: int = 4096
     n_triplets: int = 1024
-    threshold: float = 0.4
+    threshold: float | None = None
     max_distance: float | None = None
     refine: bool = True
+    weighted: bool = True
     distance_ckpt: str | None = None
     direction_ckpt: str | None = None
     vote_seed: int = 0
@@ -135,11 +144,11 @@ def _proj_error(R, t, item, pts, kps3) -> float:
     return float(proj(Re, te, Rg, tg, item["K"], pts))
 
 
-def _pose_error(res, item, pts, kps3) -> float:
+def _pose_error(res, item, pts, kps3, weighted: bool) -> float:
     from .pipeline import pose_from_keypoints
 
     try:
-        pose = pose_from_keypoints(res, item["K"], kps3, weighted=False, solver="axis")
+        pose = pose_from_keypoints(res, item["K"], kps3, weighted=weighted, solver="axis")
     except ValueError:  # too few keypoints found: a miss
         return float("inf")
     return _proj_error(pose.R, pose.t, item, pts, kps3)
@@ -174,9 +183,16 @@ def toy_table(settings: ToySettings, *, progress: bool = True) -> dict[str, Any]
             nets[kind] = load_model(path)
             if getattr(nets[kind], "field", "distance") != kind:
                 raise ValueError(f"{kind}_ckpt: {path} holds a {nets[kind].field} network")
-    max_distance = s.max_distance
-    if max_distance is None and "distance" in nets:
-        max_distance = (nets["distance"].checkpoint_meta.get("config") or {}).get("max_distance")
+    max_distance, threshold = s.max_distance, s.threshold
+    if "distance" in nets:  # the network's own vote settings, as PoseEstimator takes them
+        meta = nets["distance"].checkpoint_meta
+        tuned = meta.get("vote") or {}
+        if max_distance is None:
+            max_distance = tuned.get("max_distance", (meta.get("config") or {}).get("max_distance"))
+        if threshold is None:
+            threshold = tuned.get("threshold")
+    threshold = PAPER_THRESHOLD if threshold is None else float(threshold)
+    weighted = s.weighted and s.refine
     ds = (
         SwabDataset.split("val", s.n, size=s.size)
         if s.seed is None
@@ -216,12 +232,12 @@ def toy_table(settings: ToySettings, *, progress: bool = True) -> dict[str, Any]
                 voters,
                 n_voters=s.n_voters,
                 n_triplets=s.n_triplets,
-                threshold=s.threshold,
+                threshold=threshold,
                 max_distance=max_distance,
                 seed=s.vote_seed,
                 refine=distance_refine,
             )
-            errors["distance"][column].append(_pose_error(res, item, pts, kps3))
+            errors["distance"][column].append(_pose_error(res, item, pts, kps3, weighted))
             for m, cos in (
                 ("direction", s.cos_threshold),
                 ("direction_tight", s.tight_cos_threshold),
@@ -235,7 +251,7 @@ def toy_table(settings: ToySettings, *, progress: bool = True) -> dict[str, Any]
                     seed=s.vote_seed,
                     refine=s.refine,
                 )
-                errors[m][column].append(_pose_error(res, item, pts, kps3))
+                errors[m][column].append(_pose_error(res, item, pts, kps3, weighted))
     out: dict[str, Any] = {}
     at_px: dict[str, Any] = {}
     for p in THRESHOLDS:
@@ -251,6 +267,7 @@ def toy_table(settings: ToySettings, *, progress: bool = True) -> dict[str, Any]
     out["paper"] = PAPER
     settings_d = asdict(s)
     settings_d["max_distance"] = max_distance
+    settings_d["threshold"] = threshold
     settings_d["n_hypotheses_direction"] = s.n_triplets * 3
     settings_d["distance_refine"] = distance_refine
     out["settings"] = settings_d

@@ -41,7 +41,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default=None,
         help="distance vote's limit (default: none for noisy, the checkpoint's)",
     )
+    p.add_argument(
+        "--threshold",
+        type=float,
+        default=None,
+        help="distance vote's inlier px (default: 0.4 for noisy, the network's tuned one)",
+    )
     p.add_argument("--no-refine", dest="refine", action="store_false")
+    p.add_argument(
+        "--unweighted",
+        dest="weighted",
+        action="store_false",
+        help="axis pose without the votes' covariances",
+    )
     p.add_argument("--json", dest="json_out", help="write the result as JSON here")
     add_no_progress(p)
 
@@ -62,8 +74,10 @@ def run(args: argparse.Namespace) -> int:
         outliers=args.outliers,
         cos_threshold=args.cos_threshold,
         tight_cos_threshold=args.tight_cos_threshold,
+        threshold=args.threshold,
         max_distance=args.max_distance,
         refine=args.refine,
+        weighted=args.weighted,
         distance_ckpt=args.distance_ckpt,
         direction_ckpt=args.direction_ckpt,
     )
