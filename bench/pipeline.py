@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from vote import timed  # bench/vote.py: median of repeats after one warm-up
+from vote import timed  # bench/vote.py: the fastest of repeats after one warm-up
 
 import kdfvote
 from kdfvote._io import atomic_write

@@ -17,7 +17,6 @@ import json
 import os
 import platform
 import shutil
-import statistics
 import subprocess
 import sys
 import tempfile
@@ -39,13 +38,16 @@ SMALL = dict(n_voters=4096, n_triplets=64)
 
 
 def timed(fn, repeats: int) -> float:
+    """The fastest of ``repeats`` calls after a warm-up. On this project's shared virtual machine
+    medians moved by 1.5-2x between runs of the same code (the C loop's thread scaling came out
+    at 0.96x in one); the minimum is the work itself, what ratios between two codes need."""
     fn()  # warm-up: pools, caches, lazy imports
     times = []
     for _ in range(repeats):
         t0 = time.perf_counter()
         fn()
         times.append(time.perf_counter() - t0)
-    return statistics.median(times)
+    return min(times)
 
 
 def c_loop():
@@ -139,13 +141,16 @@ def main(argv=None) -> int:
     t["full_exact"] = timed(lambda: vote(exact, mask, **FULL), rep)
     t["small_noisy"] = timed(lambda: vote(noisy, mask, **SMALL), rep)
     t["small_exact"] = timed(lambda: vote(exact, mask, **SMALL), rep)
-    t["full_noisy_1thread"] = timed(lambda: vote(noisy, mask, num_threads=1, **FULL), rep)
     t["full_noisy_preemptive"] = timed(
         lambda: vote(noisy, mask, strategy="preemptive", **FULL), rep
     )
     t["full_exact_preemptive"] = timed(
         lambda: vote(exact, mask, strategy="preemptive", **FULL), rep
     )
+    # Last: right after a run on a 1-thread pool, the 2-thread runs here came out ~1.6x slower
+    # for some 100 ms (the scheduler still had both workers on one vCPU; measured 3.4 -> 5.6 ms
+    # for the preemptive vote), so single-thread timings must not precede the others.
+    t["full_noisy_1thread"] = timed(lambda: vote(noisy, mask, num_threads=1, **FULL), rep)
 
     fn, how = c_loop()
     if fn is None:

@@ -3,8 +3,8 @@
 The seeds here are used nowhere else (training used 0 and 1, the validation split 2000, the demo
 31337). The bounds are issue 8's bar: at least 90 % of scenes with every reprojected keypoint
 within 5 px, and a median of each scene's largest error under 2 px. The model that ships today
-gets 100 % and 1.59 px on these 24 scenes (other held-out scenes: seed 4242, 100 scenes, 97 % and
-1.59 px; seed 5151, 300 scenes, 98 % and 1.69 px), with the vote refined on log distances
+gets 100 % and 1.60 px on these 24 scenes (other held-out scenes: seed 4242, 100 scenes, 97 % and
+1.58 px; seed 5151, 300 scenes, 98 % and 1.70 px), with the vote refined on log distances
 (``refine="log"``, the estimator's default for distance networks) and limited to 48 px (chosen
 on the val split); refined in pixels with the 64 px training limit, the same weights got 91 % and
 2.35 px on seed 4242.

@@ -234,7 +234,7 @@ class PoseEstimator:
     - a distance network's winners are refined on log-distance residuals (``refine="log"`` in
       :func:`kdfvote.vote`): it regresses t = ln(D / r), so its errors are alike in t and grow
       with the distance in pixels (the shipped swab model on its val split: 97 % of scenes
-      within 5 px, median 1.74 px, against 91 % and 2.43 px refined in pixels);
+      within 5 px, median 1.75 px, against 91 % and 2.43 px refined in pixels);
     - collinear keypoints (an object with a symmetry axis) use the axis solver;
     - vote settings stored with the weights (``meta["vote"]``, chosen on the validation split)
       are the vote's defaults.

@@ -236,21 +236,34 @@ def refine_winner(
 LOG_SCALE = 0.1
 
 
-def _log_terms(h, points, radii):
-    """Log residuals, Cauchy weights and Jacobian rows at h (voters at h and with D <= 0 left
-    out)."""
+#: The log refinement stops when a step moves the point by less than this (px), as in refine.rs.
+LOG_STEP_TOLERANCE = 1e-5
+
+#: At most this many reweighted steps (as ``LOG_MAX_ITERATIONS`` in refine.rs).
+LOG_MAX_ITERATIONS = 12
+
+#: Its line search halves a step at most four times (as ``LOG_MIN_STEP`` in refine.rs).
+LOG_MIN_STEP = 0.05
+
+
+def _log_pass(h, points, ln_d):
+    """Cauchy cost, Σ w J Jᵀ, Σ w J r, Σ w and Σ w r² at h (one pass; voters at h and with D <= 0,
+    ``ln_d`` NaN, left out)."""
     diff = h - points
     n2 = (diff * diff).sum(1)
-    keep = (n2 >= 1e-24) & (radii > 0)
+    keep = (n2 >= 1e-24) & ~np.isnan(ln_d)
     diff, n2 = diff[keep], n2[keep]
-    r = 0.5 * np.log(n2) - np.log(radii[keep])
-    w = 1.0 / (1.0 + (r / LOG_SCALE) ** 2)
-    return r, w, diff / n2[:, None]
-
-
-def _log_cost(h, points, radii) -> float:
-    r, _, _ = _log_terms(h, points, radii)
-    return float(np.log1p((r / LOG_SCALE) ** 2).sum())
+    r = 0.5 * np.log(n2) - ln_d[keep]
+    u2 = (r / LOG_SCALE) ** 2
+    w = 1.0 / (1.0 + u2)
+    j = diff / n2[:, None]
+    return (
+        float(np.log1p(u2).sum()),
+        (j * w[:, None]).T @ j,
+        (j * w[:, None]).T @ r,
+        float(w.sum()),
+        float((w * r * r).sum()),
+    )
 
 
 def refine_log(
@@ -267,29 +280,28 @@ def refine_log(
     undetermined = np.full((2, 2), np.inf)
     if len(points) < 3 or not np.all(np.isfinite(start)):
         return start, undetermined
-    h, c = start.copy(), _log_cost(start, points, radii)
-    for _ in range(20):
-        r, w, j = _log_terms(h, points, radii)
-        jtj = (j * w[:, None]).T @ j
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ln_d = np.where(radii > 0, np.log(np.where(radii > 0, radii, 1.0)), np.nan)
+    h = start.copy()
+    cost, jtj, jtr, sw, swr2 = _log_pass(h, points, ln_d)
+    for _ in range(LOG_MAX_ITERATIONS):
         if abs(np.linalg.det(jtj)) == 0.0:
             break
-        step = -np.linalg.solve(jtj, (j * w[:, None]).T @ r)
+        step = -np.linalg.solve(jtj, jtr)
         t, accepted = 1.0, False
-        while t > 1e-4:
+        while t > LOG_MIN_STEP:
             cand = h + t * step
-            cc = _log_cost(cand, points, radii)
-            if cc <= c:
-                h, c, accepted = cand, cc, True
+            there = _log_pass(cand, points, ln_d)
+            if there[0] <= cost:
+                h, (cost, jtj, jtr, sw, swr2), accepted = cand, there, True
                 break
             t *= 0.5
-        if not accepted or np.linalg.norm(step) * t < 1e-10:
+        if not accepted or np.linalg.norm(step) * t < LOG_STEP_TOLERANCE:
             break
-    r, w, j = _log_terms(h, points, radii)
-    jtj = (j * w[:, None]).T @ j
-    eig = np.linalg.eigvalsh(jtj) if len(r) else np.zeros(2)
-    if w.sum() <= 2.0 or eig.min() <= 1e-9 * max(eig.max(), 1e-300):
+    eig = np.linalg.eigvalsh(jtj)
+    if sw <= 2.0 or eig.min() <= 1e-9 * max(eig.max(), 1e-300):
         return start, undetermined
-    return h, np.linalg.inv(jtj) * ((w * r * r).sum() / (w.sum() - 2.0))
+    return h, np.linalg.inv(jtj) * (swr2 / (sw - 2.0))
 
 
 def refine_voted(

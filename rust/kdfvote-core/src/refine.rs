@@ -174,53 +174,61 @@ pub fn refine_winner(winner: Point, points: &[Point], radii: &[f64], threshold: 
 /// off the refined point's counts half.
 pub const LOG_SCALE: f64 = 0.1;
 
-/// Log residuals r, Cauchy weights w and Jacobian rows J = ∂r/∂h of the voters at h; voters at h
-/// itself (the gradient is undefined) and with D ≤ 0 (no logarithm) are left out.
-fn log_terms<'a>(
-    h: &'a Vector2<f64>,
-    points: &'a [Point],
-    radii: &'a [f64],
-) -> impl Iterator<Item = (f64, f64, Vector2<f64>)> + 'a {
-    points.iter().zip(radii).filter_map(move |(p, &d)| {
+/// The log refinement stops when a step moves the point by less than this (pixels).
+const LOG_STEP_TOLERANCE: f64 = 1e-5;
+
+/// At most this many reweighted steps: IRLS converges linearly, ~10 steps from a vote's winner
+/// on learned fields; beyond that the field is garbage and more steps only cost time.
+const LOG_MAX_ITERATIONS: usize = 12;
+
+/// Its line search halves a step at most four times (every try is a pass over all voters; on
+/// garbage fields, where no step helps, the search would otherwise dominate the vote).
+const LOG_MIN_STEP: f64 = 0.05;
+
+/// Everything the log refinement needs at one point, from one pass over the voters: the Cauchy
+/// cost Σ ln(1 + (r / LOG_SCALE)²), the weighted normal equations Σ w J Jᵀ and Σ w J r, and
+/// Σ w, Σ w r² (r = ln ‖h − p‖ − ln D, w = 1 / (1 + (r / LOG_SCALE)²), J = ∂r/∂h).
+struct LogPass {
+    cost: f64,
+    jtj: Matrix2<f64>,
+    jtr: Vector2<f64>,
+    sw: f64,
+    swr2: f64,
+}
+
+/// One pass at h. `ln_d` holds ln D per voter, NaN where D ≤ 0 (no logarithm: left out); voters
+/// at h itself (the gradient is undefined) are left out too.
+fn log_pass(h: &Vector2<f64>, points: &[Point], ln_d: &[f64]) -> LogPass {
+    let mut out = LogPass {
+        cost: 0.0,
+        jtj: Matrix2::zeros(),
+        jtr: Vector2::zeros(),
+        sw: 0.0,
+        swr2: 0.0,
+    };
+    for (p, &ld) in points.iter().zip(ln_d) {
         let diff = h - Vector2::new(p[0], p[1]);
         let n2 = diff.norm_squared();
-        if n2 < 1e-24 || d <= 0.0 {
-            return None;
+        if n2 < 1e-24 || ld.is_nan() {
+            continue;
         }
-        let r = 0.5 * n2.ln() - d.ln();
-        let u = r / LOG_SCALE;
-        Some((r, 1.0 / (1.0 + u * u), diff / n2))
-    })
-}
-
-/// The Cauchy cost Σ ln(1 + (r / LOG_SCALE)²) at h.
-fn log_cost(h: &Vector2<f64>, points: &[Point], radii: &[f64]) -> f64 {
-    log_terms(h, points, radii)
-        .map(|(r, _, _)| (r / LOG_SCALE).powi(2).ln_1p())
-        .sum()
-}
-
-/// Weighted normal equations Σ w J Jᵀ, Σ w J r, and Σ w, Σ w r² at h.
-fn log_normal_equations(
-    h: &Vector2<f64>,
-    points: &[Point],
-    radii: &[f64],
-) -> (Matrix2<f64>, Vector2<f64>, f64, f64) {
-    let mut jtj = Matrix2::zeros();
-    let mut jtr = Vector2::zeros();
-    let (mut sw, mut swr2) = (0.0, 0.0);
-    for (r, w, j) in log_terms(h, points, radii) {
-        jtj += j * j.transpose() * w;
-        jtr += j * (w * r);
-        sw += w;
-        swr2 += w * r * r;
+        let r = 0.5 * n2.ln() - ld;
+        let u2 = (r / LOG_SCALE).powi(2);
+        let w = 1.0 / (1.0 + u2);
+        let j = diff / n2;
+        out.cost += u2.ln_1p();
+        out.jtj += j * j.transpose() * w;
+        out.jtr += j * (w * r);
+        out.sw += w;
+        out.swr2 += w * r * r;
     }
-    (jtj, jtr, sw, swr2)
+    out
 }
 
 /// Refine `start` on all voters by iteratively reweighted Gauss-Newton on the log residuals
 /// ln ‖h − p‖ − ln D_p with Cauchy weights of scale [`LOG_SCALE`] (far-off voters fade out, so no
-/// inlier band is needed). The covariance is σ² (Jᵀ W J)⁻¹ with σ² = Σ w r² / (Σ w − 2).
+/// inlier band is needed), each step halved until the Cauchy cost does not rise. The covariance
+/// is σ² (Jᵀ W J)⁻¹ with σ² = Σ w r² / (Σ w − 2).
 pub fn refine_log(start: Point, points: &[Point], radii: &[f64]) -> Refined {
     let unrefined = Refined {
         point: start,
@@ -229,39 +237,39 @@ pub fn refine_log(start: Point, points: &[Point], radii: &[f64]) -> Refined {
     if points.len() < 3 || !start[0].is_finite() || !start[1].is_finite() {
         return unrefined;
     }
+    let ln_d: Vec<f64> = radii
+        .iter()
+        .map(|&d| if d > 0.0 { d.ln() } else { f64::NAN })
+        .collect();
     let mut h = Vector2::new(start[0], start[1]);
-    let mut c = log_cost(&h, points, radii);
-    for _ in 0..MAX_ITERATIONS {
-        let (jtj, jtr, _, _) = log_normal_equations(&h, points, radii);
-        let Some(step) = jtj.try_inverse().map(|inv| -(inv * jtr)) else {
+    let mut at = log_pass(&h, points, &ln_d);
+    for _ in 0..LOG_MAX_ITERATIONS {
+        let Some(step) = at.jtj.try_inverse().map(|inv| -(inv * at.jtr)) else {
             break;
         };
         let mut t = 1.0;
         let mut accepted = false;
-        while t > 1e-4 {
+        while t > LOG_MIN_STEP {
             let candidate = h + step * t;
-            let cc = log_cost(&candidate, points, radii);
-            if cc <= c {
-                h = candidate;
-                c = cc;
-                accepted = true;
+            let there = log_pass(&candidate, points, &ln_d);
+            if there.cost <= at.cost {
+                (h, at, accepted) = (candidate, there, true);
                 break;
             }
             t *= 0.5;
         }
-        if !accepted || step.norm() * t < STEP_TOLERANCE {
+        if !accepted || step.norm() * t < LOG_STEP_TOLERANCE {
             break;
         }
     }
-    let (jtj, _, sw, swr2) = log_normal_equations(&h, points, radii);
-    let eig = jtj.symmetric_eigenvalues();
-    if sw <= 2.0 || eig.min() <= 1e-9 * eig.max().max(1e-300) {
+    let eig = at.jtj.symmetric_eigenvalues();
+    if at.sw <= 2.0 || eig.min() <= 1e-9 * eig.max().max(1e-300) {
         return unrefined;
     }
-    let Some(inv) = jtj.try_inverse() else {
+    let Some(inv) = at.jtj.try_inverse() else {
         return unrefined;
     };
-    let cov = inv * (swr2 / (sw - 2.0));
+    let cov = inv * (at.swr2 / (at.sw - 2.0));
     Refined {
         point: [h[0], h[1]],
         covariance: [[cov[(0, 0)], cov[(0, 1)]], [cov[(1, 0)], cov[(1, 1)]]],
