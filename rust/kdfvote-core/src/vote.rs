@@ -2,7 +2,7 @@
 //! optional refinement; parallel over batch × keypoints (and hypotheses inside each).
 
 use crate::error::VoteError;
-use crate::hypotheses::triplet_hypotheses;
+use crate::hypotheses::extend_hypotheses;
 use crate::preemptive::{preemptive_winner, stride_order};
 use crate::refine::{refine_log, refine_winner, Refinement};
 use crate::rng::{sample_without_replacement, triplets, Purpose, Stream};
@@ -269,9 +269,11 @@ pub fn vote_one(
 
     let triplet_stream = Stream::new(params.seed, task, Purpose::Triplets);
     let mut hyps: Vec<Point> = try_vec(3 * params.n_triplets, "n_triplets")?;
-    hyps.extend(
-        triplets(n, params.n_triplets, &triplet_stream)
-            .flat_map(|t| triplet_hypotheses(&points, &radii, t)),
+    extend_hypotheses(
+        &points,
+        &radii,
+        triplets(n, params.n_triplets, &triplet_stream),
+        &mut hyps,
     );
     let (best, score) = match params.strategy {
         Strategy::Exhaustive => {
