@@ -41,46 +41,65 @@ pub fn stride_order(n: usize) -> Vec<usize> {
     while gcd(s, n) != 1 {
         s += 1;
     }
+    // i · s mod n by repeated addition (no 128-bit division): acc < n and s < n, so no overflow.
+    let mut acc = 0usize;
     (0..n)
-        .map(|i| ((i as u128 * s as u128) % n as u128) as usize)
+        .map(|_| {
+            let i = acc;
+            acc += s;
+            if acc >= n {
+                acc -= n;
+            }
+            i
+        })
         .collect()
 }
 
-/// Keep the `keep` best of `survivors` (ascending indices) by partial count, ties to the lower
-/// index, in place and still ascending: a histogram of the counts (small integers) finds the
-/// cutoff count in linear time, no sort or selection by key.
-fn keep_best(survivors: &mut Vec<u32>, partial: &[i64], keep: usize, histogram: &mut Vec<u32>) {
-    if keep >= survivors.len() {
-        return;
-    }
-    let top = survivors
-        .iter()
-        .map(|&i| partial[i as usize])
-        .max()
-        .unwrap_or(0);
-    histogram.clear();
-    histogram.resize(top as usize + 1, 0);
-    for &i in survivors.iter() {
-        histogram[partial[i as usize] as usize] += 1;
-    }
-    // The cutoff: fewer than `keep` survivors count more than it, at least `keep` at least it.
-    let (mut cutoff, mut above) = (top as usize, 0usize);
-    while above + (histogram[cutoff] as usize) < keep {
-        above += histogram[cutoff] as usize;
-        cutoff -= 1;
-    }
-    let mut at_cutoff = keep - above; // those counting exactly the cutoff: the lowest indices
-    survivors.retain(|&i| {
-        let p = partial[i as usize] as usize;
-        if p > cutoff {
-            true
-        } else if p == cutoff && at_cutoff > 0 {
-            at_cutoff -= 1;
-            true
-        } else {
-            false
+/// The survivors of the halving: hypothesis indices (ascending), their points and their partial
+/// counts, kept side by side so each round reads them in order.
+struct Survivors {
+    index: Vec<u32>,
+    point: Vec<Point>,
+    partial: Vec<i64>,
+}
+
+impl Survivors {
+    /// Keep the `keep` best by partial count, ties to the lower index, in place and still
+    /// ascending: a histogram of the counts (small integers) finds the cutoff count in linear
+    /// time, no sort or selection by key.
+    fn keep_best(&mut self, keep: usize, histogram: &mut Vec<u32>) {
+        if keep >= self.index.len() {
+            return;
         }
-    });
+        let top = self.partial.iter().copied().max().unwrap_or(0) as usize;
+        histogram.clear();
+        histogram.resize(top + 1, 0);
+        for &p in &self.partial {
+            histogram[p as usize] += 1;
+        }
+        // The cutoff: fewer than `keep` survivors count more than it, at least `keep` at least it.
+        let (mut cutoff, mut above) = (top, 0usize);
+        while above + (histogram[cutoff] as usize) < keep {
+            above += histogram[cutoff] as usize;
+            cutoff -= 1;
+        }
+        let mut at_cutoff = keep - above; // those counting exactly the cutoff: the lowest indices
+        let mut kept = 0;
+        for j in 0..self.index.len() {
+            let p = self.partial[j] as usize;
+            let stays = p > cutoff || (p == cutoff && at_cutoff > 0);
+            if stays {
+                at_cutoff -= (p == cutoff) as usize;
+                self.index[kept] = self.index[j];
+                self.point[kept] = self.point[j];
+                self.partial[kept] = self.partial[j];
+                kept += 1;
+            }
+        }
+        self.index.truncate(kept);
+        self.point.truncate(kept);
+        self.partial.truncate(kept);
+    }
 }
 
 /// The winner among `hyps` under preemptive scoring: (index, exact inlier count on all voters).
@@ -96,38 +115,38 @@ pub fn preemptive_winner(
     // One layout, loose and tight, for every block and the final round: a block is a range of it.
     let voters = Voters::new(points, radii, threshold);
     let tight = voters.tight_layout();
-    let mut survivors: Vec<u32> = try_vec(hyps.len(), "n_triplets")?;
-    survivors.extend(0..hyps.len() as u32);
-    let mut partial: Vec<i64> = try_vec(hyps.len(), "n_triplets")?;
-    partial.resize(hyps.len(), 0);
-    let mut h: Vec<Point> = try_vec(hyps.len(), "n_triplets")?;
+    let mut s = Survivors {
+        index: try_vec(hyps.len(), "n_triplets")?,
+        point: try_vec(hyps.len(), "n_triplets")?,
+        partial: try_vec(hyps.len(), "n_triplets")?,
+    };
+    s.index.extend(0..hyps.len() as u32);
+    s.point.extend_from_slice(hyps);
+    s.partial.resize(hyps.len(), 0);
     let mut counts: Vec<i64> = try_vec(hyps.len(), "n_triplets")?;
     let mut histogram: Vec<u32> = Vec::new();
     let mut start = 0;
-    while survivors.len() > FINAL_SURVIVORS && start < n {
+    while s.index.len() > FINAL_SURVIVORS && start < n {
         let end = (start + block).min(n);
         // Exact counts (f64 where the kernel's loose and tight counts disagree), so the schedule
         // is the reference's.
-        h.clear();
-        h.extend(survivors.iter().map(|&i| hyps[i as usize]));
         counts.clear();
-        counts.resize(h.len(), 0);
-        voters.range_scores(tight.as_ref(), start..end, &h, &mut counts);
-        for (&i, &c) in survivors.iter().zip(&counts) {
-            partial[i as usize] += c;
+        counts.resize(s.point.len(), 0);
+        voters.range_scores(tight.as_ref(), start..end, &s.point, &mut counts);
+        for (p, &c) in s.partial.iter_mut().zip(&counts) {
+            *p += c;
         }
-        let keep = survivors.len().div_ceil(2).max(FINAL_SURVIVORS);
-        keep_best(&mut survivors, &partial, keep, &mut histogram);
+        let keep = s.index.len().div_ceil(2).max(FINAL_SURVIVORS);
+        s.keep_best(keep, &mut histogram);
         start = end;
     }
-    let last: Vec<Point> = survivors.iter().map(|&i| hyps[i as usize]).collect();
-    // Exact counts first (no square roots): only the survivors with the top count need fits.
-    let exact: Vec<u32> = last
-        .iter()
-        .map(|&h| voters.count_inliers(h) as u32)
-        .collect();
-    let (j, count) = select_winner(&last, &exact, &voters)?;
-    Ok((survivors[j] as usize, count))
+    // Exact counts on every voter first (the same kernel pass, no square roots): only the
+    // survivors with the top count need fits.
+    let mut exact = vec![0i64; s.point.len()];
+    voters.range_scores(tight.as_ref(), 0..n, &s.point, &mut exact);
+    let exact: Vec<u32> = exact.iter().map(|&c| c as u32).collect();
+    let (j, count) = select_winner(&s.point, &exact, &voters)?;
+    Ok((s.index[j] as usize, count))
 }
 
 #[cfg(test)]
