@@ -47,6 +47,8 @@ class TestDirectionVote:
             direction_vote(f, m, cos_threshold=1.0)
         with pytest.raises(ValueError, match="n_voters"):
             direction_vote(f, m, n_voters=1)
+        with pytest.raises(TypeError, match="refine"):  # "log" is the distance vote's
+            direction_vote(f, m, refine="log")
         bad = f.copy()
         bad[0, 0, 2, 2] = np.nan
         with pytest.raises(ValueError, match="directions"):

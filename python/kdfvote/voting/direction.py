@@ -83,6 +83,8 @@ def direction_vote(
         )
     if num_threads is not None:
         num_threads = _check_int("num_threads", num_threads, 1)
+    if not isinstance(refine, (bool, np.bool_)):  # one refinement here ("log" is the distances')
+        raise TypeError(f"refine: expected a bool, got {refine!r}")
     if not batched:
         d, m = d[None], np.asarray(m)[None]
     d = np.ascontiguousarray(d, dtype=np.float32)
