@@ -85,8 +85,8 @@ def test_trained_uses_the_networks_vote_settings(tmp_path):
     from kdfvote.weights import pretrained_path, save_weights
 
     distance = str(pretrained_path("swab"))
-    tuned = load_model(distance).checkpoint_meta["vote"]
     meta = dict(load_model(distance).checkpoint_meta)
+    tuned = meta["vote"]
     meta["config"] = {**meta["config"], "field": "direction"}
     meta.pop("vote")
     direction = tmp_path / "direction.pt"  # an untrained direction network: settings only

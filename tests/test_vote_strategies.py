@@ -121,31 +121,24 @@ class TestPreemptive:
         kdf, mask, _ = _scene(0, noisy=False)
         with pytest.raises(ValueError, match="strategy"):
             kdfvote.vote(kdf, mask, strategy="fast")
+
+        def core_vote(**kw):
+            return kdfvote._core.vote(
+                kdf[None],
+                mask[None].astype(np.uint8),
+                n_voters=10,
+                n_triplets=10,
+                threshold=0.4,
+                max_distance=None,
+                seed=0,
+                num_threads=None,
+                **kw,
+            )
+
         with pytest.raises(ValueError, match="strategy"):
-            kdfvote._core.vote(
-                kdf[None],
-                mask[None].astype(np.uint8),
-                n_voters=10,
-                n_triplets=10,
-                threshold=0.4,
-                max_distance=None,
-                refine="none",
-                seed=0,
-                num_threads=None,
-                strategy="fast",
-            )
+            core_vote(refine="none", strategy="fast")
         with pytest.raises(ValueError, match="refine"):  # the core checks its own names too
-            kdfvote._core.vote(
-                kdf[None],
-                mask[None].astype(np.uint8),
-                n_voters=10,
-                n_triplets=10,
-                threshold=0.4,
-                max_distance=None,
-                refine="yes",
-                seed=0,
-                num_threads=None,
-            )
+            core_vote(refine="yes")
 
     def test_torch_backend_refuses_preemptive(self):
         torch = require("torch")

@@ -280,8 +280,8 @@ def refine_log(
     undetermined = np.full((2, 2), np.inf)
     if len(points) < 3 or not np.all(np.isfinite(start)):
         return start, undetermined
-    with np.errstate(divide="ignore", invalid="ignore"):
-        ln_d = np.where(radii > 0, np.log(np.where(radii > 0, radii, 1.0)), np.nan)
+    ln_d = np.full(len(radii), np.nan)  # no logarithm for D <= 0: those voters are left out
+    ln_d[radii > 0] = np.log(radii[radii > 0])
     h = start.copy()
     cost, jtj, jtr, sw, swr2 = _log_pass(h, points, ln_d)
     for _ in range(LOG_MAX_ITERATIONS):

@@ -171,7 +171,7 @@ pub fn hypotheses(
         });
     }
     let n = points.len();
-    let mut out = Vec::with_capacity(3 * triplets.len());
+    let mut checked = Vec::with_capacity(triplets.len());
     for t in triplets {
         let mut idx = [0usize; 3];
         for (slot, &i) in idx.iter_mut().zip(t) {
@@ -184,8 +184,10 @@ pub fn hypotheses(
             }
             *slot = i as usize;
         }
-        out.extend(triplet_hypotheses(points, radii, idx));
+        checked.push(idx);
     }
+    let mut out = Vec::with_capacity(3 * triplets.len());
+    extend_hypotheses(points, radii, checked.into_iter(), &mut out);
     Ok(out)
 }
 

@@ -78,20 +78,10 @@ pub fn count_on(isa: Isa, v: &KernelVoters, hyps: &[[f32; 2]], out: &mut [u32]) 
     count_range_on(isa, v, 0..v.len(), hyps, out)
 }
 
-/// Inlier counts of `hyps` among the voters in `range` only (a block of the preemptive vote).
-/// The range must start at a multiple of [`LANES`] and end at one or at the padded end.
-pub fn count_range(
-    v: &KernelVoters,
-    range: std::ops::Range<usize>,
-    hyps: &[[f32; 2]],
-    out: &mut [u32],
-) {
-    count_range_on(detect(), v, range, hyps, out)
-}
-
 /// Loose and tight counts of `hyps` on the voters in `range` in one pass: `loose` and `tight`
 /// are layouts of the same voters (same coordinates, other bounds), so d² is computed once for
-/// both. Counts go to `loose_out` and `tight_out`. `range` as in [`count_range`].
+/// both. Counts go to `loose_out` and `tight_out`. The range starts at a multiple of [`LANES`]
+/// and ends at one or at the last voter (see `checked_range`).
 pub fn count_range_pair(
     loose: &KernelVoters,
     tight: &KernelVoters,
@@ -456,13 +446,13 @@ mod tests {
     #[test]
     #[should_panic(expected = "not a block")]
     fn a_range_off_the_simd_steps_is_refused() {
-        count_range(&voters(77), 3..32, &[[0.0, 0.0]], &mut [0]);
+        count_range_on(Isa::Portable, &voters(77), 3..32, &[[0.0, 0.0]], &mut [0]);
     }
 
     #[test]
     #[should_panic(expected = "not a block")]
     fn a_range_ending_inside_a_step_of_real_voters_is_refused() {
-        count_range(&voters(77), 0..40, &[[0.0, 0.0]], &mut [0]);
+        count_range_on(Isa::Portable, &voters(77), 0..40, &[[0.0, 0.0]], &mut [0]);
     }
 
     #[test]
