@@ -340,7 +340,9 @@ def select_winner(
 
 
 #: Preemptive scoring (as in preemptive.rs): hypotheses left when the halving stops.
-FINAL_SURVIVORS = 8
+FINAL_SURVIVORS = 64
+#: ... and the first block's survivors: 1 in this many (later blocks keep half).
+FIRST_KEEP_ONE_IN = 4
 
 
 def stride_order(n: int) -> np.ndarray:
@@ -358,24 +360,27 @@ def preemptive_winner(
 ) -> tuple[int, int]:
     """Nistér's preemptive scoring over voters already in :func:`stride_order`: blocks of
     max(64, ceil(N / 32)) voters rounded up to a multiple of 16 (the f32 kernel's SIMD step),
-    the better half (by partial count, then index) survives each,
-    until 8 are left; :func:`select_winner` picks among those on every voter.
+    the first one half as long (rounded up to 16); the best quarter (by partial count, then
+    index) survives the first block and the better half each later one, until 64 are left;
+    :func:`select_winner` picks among those on every voter.
 
     Returns:
         (index of the winner, its inlier count on all voters).
     """
     n = len(points)
     block = -(-max(64, -(-n // 32)) // 16) * 16
+    first_block = -(-(block // 2) // 16) * 16
     survivors = np.arange(len(hyps))
     partial = np.zeros(len(hyps), dtype=np.int64)
-    start = 0
+    start, first = 0, True
     while len(survivors) > FINAL_SURVIVORS and start < n:
-        end = min(start + block, n)
+        end = min(start + (first_block if first else block), n)
         partial[survivors] += score(hyps[survivors], points[start:end], radii[start:end], threshold)
-        keep = max(FINAL_SURVIVORS, -(-len(survivors) // 2))
+        one_in = FIRST_KEEP_ONE_IN if first else 2
+        keep = max(FINAL_SURVIVORS, -(-len(survivors) // one_in))
         order = np.lexsort((survivors, -partial[survivors]))  # count desc, then index
         survivors = np.sort(survivors[order[:keep]])
-        start = end
+        start, first = end, False
     last = hyps[survivors]
     full = score(last, points, radii, threshold)
     j = select_winner(full, last, points, radii, threshold)

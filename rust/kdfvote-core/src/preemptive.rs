@@ -1,7 +1,14 @@
 //! Preemptive scoring (Nistér, "Preemptive RANSAC for live structure and motion estimation",
-//! ICCV 2003): score every hypothesis on a block of voters, keep the better half, score the
-//! survivors on the next block, and so on; the last few are scored on every voter and the usual
-//! rule (`winner.rs`) picks among them. About 2·M·B + 8·N voter tests instead of M·N.
+//! ICCV 2003): score every hypothesis on a short first block of voters and keep the best
+//! quarter, then score the survivors on the next block and keep the better half, and so on; the
+//! last 64 are scored on every voter and the usual rule (`winner.rs`) picks among them. About
+//! M·B (M hypotheses, blocks of B voters) + 64·N voter tests instead of M·N.
+//!
+//! The schedule was chosen on 120 noisy scenes × 16 keypoints against the exhaustive vote
+//! (docs/speed.md): Nistér's plain halving from 8 survivors was 1.7 and 3.3 points behind it
+//! within 1 px at σ 1 px / 40 % outliers and σ 1.5 / 50 %; this one is level at both, and
+//! cheaper, since the first block (all M hypotheses) is half as long and the next has a quarter
+//! of them.
 //!
 //! Blocks are consecutive in the order [`stride_order`] gives, which spreads them over the object
 //! even when the voters are every mask pixel in row-major order. Partial counts are exact (f64),
@@ -15,12 +22,21 @@ use crate::winner::select_winner;
 use crate::Point;
 
 /// Hypotheses left when the halving stops; they are scored on every voter.
-pub const FINAL_SURVIVORS: usize = 8;
+pub const FINAL_SURVIVORS: usize = 64;
+
+/// The first block's survivors: 1 in this many (later blocks keep half).
+pub const FIRST_KEEP_ONE_IN: usize = 4;
 
 /// Voters per block: N / 32, at least 64 (so that a block's counts mean something), rounded up
 /// to whole SIMD steps of the f32 kernel.
 pub fn block_size(n: usize) -> usize {
     n.div_ceil(32).max(64).next_multiple_of(LANES)
+}
+
+/// Voters in the first block, which scores every hypothesis: half a block, rounded up to whole
+/// SIMD steps.
+pub fn first_block_size(n: usize) -> usize {
+    (block_size(n) / 2).next_multiple_of(LANES)
 }
 
 fn gcd(mut a: usize, mut b: usize) -> usize {
@@ -55,6 +71,23 @@ pub fn stride_order(n: usize) -> Vec<usize> {
         .collect()
 }
 
+thread_local! {
+    /// The last order this thread built: a vote's keypoints mostly have the same number of
+    /// voters, so one order serves them all (it was 4 % of the preemptive vote).
+    static LAST_ORDER: std::cell::RefCell<Vec<usize>> = const { std::cell::RefCell::new(Vec::new()) };
+}
+
+/// `f` of [`stride_order`]`(n)`, built once per thread for consecutive calls with the same n.
+pub fn with_stride_order<R>(n: usize, f: impl FnOnce(&[usize]) -> R) -> R {
+    LAST_ORDER.with(|cell| {
+        let mut order = cell.borrow_mut();
+        if order.len() != n {
+            *order = stride_order(n);
+        }
+        f(&order)
+    })
+}
+
 /// The survivors of the halving: hypothesis indices (ascending), their points and their partial
 /// counts, kept side by side so each round reads them in order.
 struct Survivors {
@@ -84,17 +117,19 @@ impl Survivors {
             cutoff -= 1;
         }
         let mut at_cutoff = keep - above; // those counting exactly the cutoff: the lowest indices
+                                          // Branch-free compaction: every entry is copied to `kept` (<= j) and only a survivor
+                                          // advances it. Whether one stays is data-dependent, so a branch mispredicted half the
+                                          // time; this loop was 12 % of the preemptive vote with it.
         let mut kept = 0;
         for j in 0..self.index.len() {
             let p = self.partial[j] as usize;
-            let stays = p > cutoff || (p == cutoff && at_cutoff > 0);
-            if stays {
-                at_cutoff -= (p == cutoff) as usize;
-                self.index[kept] = self.index[j];
-                self.point[kept] = self.point[j];
-                self.partial[kept] = self.partial[j];
-                kept += 1;
-            }
+            let at = p == cutoff;
+            let stays = (p > cutoff) | (at & (at_cutoff > 0));
+            at_cutoff -= (at & stays) as usize;
+            self.index[kept] = self.index[j];
+            self.point[kept] = self.point[j];
+            self.partial[kept] = self.partial[j];
+            kept += stays as usize;
         }
         self.index.truncate(kept);
         self.point.truncate(kept);
@@ -125,9 +160,9 @@ pub fn preemptive_winner(
     s.partial.resize(hyps.len(), 0);
     let mut counts: Vec<i64> = try_vec(hyps.len(), "n_triplets")?;
     let mut histogram: Vec<u32> = Vec::new();
-    let mut start = 0;
+    let (mut start, mut first) = (0, true);
     while s.index.len() > FINAL_SURVIVORS && start < n {
-        let end = (start + block).min(n);
+        let end = (start + if first { first_block_size(n) } else { block }).min(n);
         // Exact counts (f64 where the kernel's loose and tight counts disagree), so the schedule
         // is the reference's.
         counts.clear();
@@ -136,16 +171,16 @@ pub fn preemptive_winner(
         for (p, &c) in s.partial.iter_mut().zip(&counts) {
             *p += c;
         }
-        let keep = s.index.len().div_ceil(2).max(FINAL_SURVIVORS);
+        let one_in = if first { FIRST_KEEP_ONE_IN } else { 2 };
+        let keep = s.index.len().div_ceil(one_in).max(FINAL_SURVIVORS);
         s.keep_best(keep, &mut histogram);
-        start = end;
+        (start, first) = (end, false);
     }
-    // Exact counts on every voter first (the same kernel pass, no square roots): only the
-    // survivors with the top count need fits.
-    let mut exact = vec![0i64; s.point.len()];
-    voters.range_scores(tight.as_ref(), 0..n, &s.point, &mut exact);
-    let exact: Vec<u32> = exact.iter().map(|&c| c as u32).collect();
-    let (j, count) = select_winner(&s.point, &exact, &voters)?;
+    // The last few on every voter: loose counts from the f32 kernel, and the usual exact rule
+    // (`select_winner`, f64 only for those that can still win), as the exhaustive vote does.
+    let mut loose: Vec<u32> = vec![0; s.point.len()];
+    voters.loose_counts(&s.point, &mut loose);
+    let (j, count) = select_winner(&s.point, &loose, &voters)?;
     Ok((s.index[j] as usize, count))
 }
 

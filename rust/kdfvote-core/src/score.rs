@@ -15,6 +15,12 @@ use rayon::prelude::*;
 /// Hypotheses scored per rayon task: large enough to amortise scheduling, small enough to balance.
 const HYPOTHESES_PER_TASK: usize = 64;
 
+/// Voter tests per rayon task of [`Voters::range_scores`]: a full-setting task's worth
+/// (64 hypotheses × 4096 voters). A preemptive block is short, so a task holds many more
+/// hypotheses; with 64 per task a round split into microsecond tasks, and 2 threads ran
+/// the preemptive vote only 1.26× faster than 1.
+const TESTS_PER_TASK: usize = HYPOTHESES_PER_TASK * 4096;
+
 /// f64 voters are padded to a multiple of this (the exact passes run 8 lanes × 8).
 pub(crate) const EXACT_BLOCK: usize = 64;
 
@@ -44,28 +50,51 @@ pub struct Voters {
 
 impl Voters {
     pub fn new(points: &[Point], radii: &[f64], threshold: f64) -> Self {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                // SAFETY: the CPU supports AVX-512F, checked just above.
+                return unsafe { Self::new_avx512(points, radii, threshold) };
+            }
+        }
+        Self::build(points, radii, threshold)
+    }
+
+    /// [`Voters::build`] compiled for AVX-512: its passes are simple maps and folds over the
+    /// voters, which get 8 or 16 lanes here instead of baseline x86-64's 2 or 4 (the crate
+    /// builds for any x86-64; this was 13 % of a preemptive vote).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    unsafe fn new_avx512(points: &[Point], radii: &[f64], threshold: f64) -> Self {
+        Self::build(points, radii, threshold)
+    }
+
+    #[inline(always)]
+    fn build(points: &[Point], radii: &[f64], threshold: f64) -> Self {
         let n = points.len();
-        let (mut x, mut y) = (Vec::with_capacity(n), Vec::with_capacity(n));
-        let (mut lo2, mut hi2) = (Vec::with_capacity(n), Vec::with_capacity(n));
-        for (p, &r) in points.iter().zip(radii) {
-            x.push(p[0]);
-            y.push(p[1]);
-            lo2.push(if r > threshold {
-                (r - threshold).powi(2)
-            } else {
-                -1.0
-            });
-            hi2.push((r + threshold).powi(2));
-        }
-        let mut r = radii.to_vec();
-        let (origin, far, margin) = kernel_frame(&x, &y, &r, threshold);
-        while x.len() % EXACT_BLOCK != 0 {
-            x.push(0.0);
-            y.push(0.0);
-            r.push(0.0);
-            lo2.push(f64::INFINITY);
-            hi2.push(f64::NEG_INFINITY);
-        }
+        // One pass per array (each a plain map, which vectorises), padded to whole blocks with
+        // voters that never count.
+        let padded = n.next_multiple_of(EXACT_BLOCK);
+        let x = padded_column(points.iter().map(|p| p[0]), padded, 0.0);
+        let y = padded_column(points.iter().map(|p| p[1]), padded, 0.0);
+        let r = padded_column(radii.iter().copied(), padded, 0.0);
+        let lo2 = padded_column(
+            radii.iter().map(|&r| {
+                if r > threshold {
+                    (r - threshold) * (r - threshold)
+                } else {
+                    -1.0
+                }
+            }),
+            padded,
+            f64::INFINITY,
+        );
+        let hi2 = padded_column(
+            radii.iter().map(|&r| (r + threshold) * (r + threshold)),
+            padded,
+            f64::NEG_INFINITY,
+        );
+        let (origin, far, margin) = kernel_frame(&x[..n], &y[..n], &r[..n], threshold);
         let mut v = Voters {
             n,
             threshold,
@@ -96,6 +125,7 @@ impl Voters {
     }
 
     /// The f32 layout with bounds moved outwards (`sign` = 1: loose) or inwards (-1: tight).
+    #[inline(always)]
     fn kernel_voters(&self, sign: f64) -> KernelVoters {
         let Some(margin) = &self.margin else {
             return KernelVoters::default();
@@ -195,6 +225,19 @@ impl Voters {
     /// The tight f32 layout (bounds narrowed by the margin) for [`Voters::range_scores`]; None
     /// when the voters are scored in f64 only.
     pub fn tight_layout(&self) -> Option<KernelVoters> {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                // SAFETY: the CPU supports AVX-512F, checked just above.
+                return unsafe { self.tight_layout_avx512() };
+            }
+        }
+        self.margin.as_ref().map(|_| self.kernel_voters(-1.0))
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    unsafe fn tight_layout_avx512(&self) -> Option<KernelVoters> {
         self.margin.as_ref().map(|_| self.kernel_voters(-1.0))
     }
 
@@ -215,8 +258,9 @@ impl Voters {
                 .for_each(|(o, &h)| *o = self.count_range(h, range.start, range.end));
             return;
         };
-        out.par_chunks_mut(HYPOTHESES_PER_TASK)
-            .zip(hyps.par_chunks(HYPOTHESES_PER_TASK))
+        let per_task = (TESTS_PER_TASK / range.len().max(1)).max(HYPOTHESES_PER_TASK);
+        out.par_chunks_mut(per_task)
+            .zip(hyps.par_chunks(per_task))
             .for_each(|(o, h)| {
                 let rel: Vec<[f32; 2]> = h.iter().map(|&h| self.relative(h)).collect();
                 let mut lo = vec![0u32; h.len()];
@@ -262,6 +306,15 @@ impl Voters {
     }
 }
 
+/// `values` collected into a Vec of length `len`, filled up with `pad`.
+#[inline(always)]
+fn padded_column(values: impl Iterator<Item = f64>, len: usize, pad: f64) -> Vec<f64> {
+    let mut v = Vec::with_capacity(len);
+    v.extend(values);
+    v.resize(len, pad);
+    v
+}
+
 /// The f32 kernel's frame: an integer origin (the middle of the voters' bounding box), the
 /// distance beyond which no voter supports a hypothesis, and per voter a bound on the error of
 /// the kernel's d² near that voter's bounds.
@@ -270,6 +323,7 @@ impl Voters {
 /// bound, rounding h', p', h' − p', the squares and their sum moves d² by at most
 /// u (2.9 A b + 4.1 b²), and rounding the bound itself by u b². The margin doubles that.
 /// Inputs too large for f32 (A >= 1e18) get no margin: they are scored in f64 only.
+#[inline(always)]
 fn kernel_frame(x: &[f64], y: &[f64], r: &[f64], threshold: f64) -> (Point, f64, Option<Vec<f64>>) {
     if x.is_empty() {
         return ([0.0; 2], 0.0, None);
