@@ -33,7 +33,10 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))  # bench/torch_baseline.py
 
 RESULTS = HERE / "results"
+DATA = Path(os.environ.get("KDFVOTE_DATA", HERE.parents[1] / "shared" / "data"))
 FULL = dict(n_voters=4096, n_triplets=1024)
+#: Field noise of the accuracy checks: (sigma px, outlier fraction); the first is the timing's.
+NOISE_LEVELS = ((0.5, 0.2), (1.0, 0.4), (1.5, 0.5))
 SMALL = dict(n_voters=4096, n_triplets=64)
 
 
@@ -111,6 +114,41 @@ def within(result, kps, px=1.0):
     return float(100 * np.mean(np.linalg.norm(result.keypoints - kps, axis=-1) < px))
 
 
+def lmo_accuracy(n_instances: int, noise=((0.5, 0.2), (1.0, 0.4))) -> dict | str:
+    """Preemptive against exhaustive on LM-O ground-truth fields: each instance's 9 PVNet
+    keypoints projected with its pose, exact distance fields over the 640 x 480 frame, corrupted
+    (sigma px, outlier fraction), and the visible mask. Keypoints within 1 px, in %."""
+    root = DATA / "lmo"
+    if not root.exists():
+        return f"skipped: no LM-O data at {root}"
+    from kdfvote.data.bop import BOPDataset
+    from kdfvote.geometry.projection import project
+    from kdfvote.keypoints import pvnet_keypoints
+
+    ds = BOPDataset(root)
+    rng = np.random.default_rng(7)
+    hits: dict[str, dict[str, list[float]]] = {}
+    used = 0
+    for i in np.linspace(0, len(ds) - 1, min(len(ds), 3 * n_instances)).astype(int):
+        item = ds[int(i)]
+        mask = item["mask_visib"]
+        if mask.sum() < 300 or used == n_instances:  # heavily occluded: too few voters
+            continue
+        used += 1
+        kps = pvnet_keypoints(ds.model_points(int(item["obj_id"])))
+        kp2 = project(kps, item["K"], item["R"], item["t"])
+        exact = exact_field(kp2, *mask.shape)
+        for sigma, outliers in noise:
+            f = corrupt(exact, rng, sigma=sigma, outliers=outliers)
+            row = hits.setdefault(f"sigma {sigma} px, {outliers:.0%} outliers", {})
+            for strat in ("exhaustive", "preemptive"):
+                res = kdfvote.vote(f, mask, strategy=strat, seed=int(i), **FULL)
+                row.setdefault(strat, []).append(within(res, kp2))
+    out: dict = {name: {k: float(np.mean(v)) for k, v in row.items()} for name, row in hits.items()}
+    out["instances"] = used
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=5)
@@ -119,6 +157,18 @@ def main(argv=None) -> int:
     ap.add_argument("--reference", action="store_true", help="also time the NumPy reference")
     ap.add_argument("--no-torch", action="store_true")
     ap.add_argument("--no-scaling", action="store_true")
+    ap.add_argument(
+        "--accuracy-scenes",
+        type=int,
+        default=24,
+        help="synthetic scenes per noise level for the preemptive accuracy check",
+    )
+    ap.add_argument(
+        "--lmo-instances",
+        type=int,
+        default=30,
+        help="LM-O instances for the preemptive accuracy check on ground-truth fields (0: none)",
+    )
     args = ap.parse_args(argv)
     rep = args.repeats
     threads = kdfvote._core.default_threads()
@@ -199,20 +249,39 @@ def main(argv=None) -> int:
             ratio_out[name] = t[a] / t[b]
             print(f"{name:<40} {ratio_out[name]:8.3f}")
 
-    # Preemptive accuracy: keypoints within 1 px, noisy test scenes, several seeds.
-    acc = {"exhaustive": [], "preemptive": []}
-    for seed in range(4):
-        r = np.random.default_rng(100 + seed)
-        kp = r.uniform(-0.2 * s, 1.2 * s, (args.keypoints, 2))
-        f = corrupt(exact_field(kp, s, s), r)
-        m = blob(s, s, r, n=8)
-        for strat in acc:
-            acc[strat].append(within(vote(f, m, strategy=strat, seed=seed, **FULL), kp))
-    accuracy = {k: float(np.mean(v)) for k, v in acc.items()}
-    print(
-        f"\nkeypoints within 1 px (noisy, 4 scenes x {args.keypoints}): "
-        f"exhaustive {accuracy['exhaustive']:.2f} %, preemptive {accuracy['preemptive']:.2f} %"
-    )
+    # Preemptive accuracy: keypoints within 1 px on test scenes (seeds apart from the timing
+    # scene's), the bench's noise and two harder levels, the same scenes for both strategies.
+    accuracy: dict[str, dict[str, float]] = {}
+    print(f"\nkeypoints within 1 px ({args.accuracy_scenes} scenes x {args.keypoints}):")
+    for sigma, outliers in NOISE_LEVELS:
+        acc: dict[str, list[float]] = {"exhaustive": [], "preemptive": []}
+        for seed in range(args.accuracy_scenes):
+            r = np.random.default_rng(5000 + seed)
+            kp = r.uniform(-0.2 * s, 1.2 * s, (args.keypoints, 2))
+            f = corrupt(exact_field(kp, s, s), r, sigma=sigma, outliers=outliers)
+            m = blob(s, s, r, n=8)
+            for strat in acc:
+                acc[strat].append(within(vote(f, m, strategy=strat, seed=seed, **FULL), kp))
+        name = f"sigma {sigma} px, {outliers:.0%} outliers"
+        accuracy[name] = {k: float(np.mean(v)) for k, v in acc.items()}
+        print(
+            f"  {name}: exhaustive {accuracy[name]['exhaustive']:.2f} %, "
+            f"preemptive {accuracy[name]['preemptive']:.2f} %"
+        )
+
+    lmo = lmo_accuracy(args.lmo_instances) if args.lmo_instances else "skipped (--lmo-instances 0)"
+    if isinstance(lmo, str):
+        print(f"\nLM-O ground-truth fields: {lmo}")
+    else:
+        print(
+            f"\nkeypoints within 1 px, LM-O ground-truth fields ({lmo['instances']} instances x 9):"
+        )
+        for name, row in lmo.items():
+            if name != "instances":
+                print(
+                    f"  {name}: exhaustive {row['exhaustive']:.2f} %, "
+                    f"preemptive {row['preemptive']:.2f} %"
+                )
 
     scaling = {}
     if not args.no_scaling:
@@ -260,6 +329,7 @@ def main(argv=None) -> int:
         "times_s": t,
         "ratios": ratio_out,
         "accuracy_1px": accuracy,
+        "accuracy_1px_lmo": lmo,
         "scaling_s": scaling,
     }
     atomic_write(RESULTS / "vote.json", json.dumps(report, indent=2))

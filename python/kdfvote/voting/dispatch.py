@@ -58,9 +58,10 @@ def vote(
             at most 256.
         backend: "auto" (native, or torch for CUDA tensors), "native", "torch" or "reference".
         strategy: "exhaustive" scores every hypothesis on every voter; "preemptive" (Nistér's
-            preemptive RANSAC) scores all hypotheses on a block of voters, keeps the better half,
-            and so on, then picks among the last 8 on every voter: several times faster, slightly
-            less accurate (see docs/speed.md). Not available on the torch backend.
+            preemptive RANSAC) scores all hypotheses on a short block of voters and keeps the
+            best quarter, then halves on further blocks, and picks among the last 48 on every
+            voter: about 4x faster, as accurate on noisy fields (see docs/speed.md). Not
+            available on the torch backend.
 
     Returns:
         A :class:`VoteResult`.

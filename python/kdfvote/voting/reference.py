@@ -340,7 +340,7 @@ def select_winner(
 
 
 #: Preemptive scoring (as in preemptive.rs): hypotheses left when the halving stops.
-FINAL_SURVIVORS = 64
+FINAL_SURVIVORS = 48
 #: ... and the first block's survivors: 1 in this many (later blocks keep half).
 FIRST_KEEP_ONE_IN = 4
 
@@ -361,7 +361,7 @@ def preemptive_winner(
     """Nistér's preemptive scoring over voters already in :func:`stride_order`: blocks of
     max(64, ceil(N / 32)) voters rounded up to a multiple of 16 (the f32 kernel's SIMD step),
     the first one half as long (rounded up to 16); the best quarter (by partial count, then
-    index) survives the first block and the better half each later one, until 64 are left;
+    index) survives the first block and the better half each later one, until 48 are left;
     :func:`select_winner` picks among those on every voter.
 
     Returns:

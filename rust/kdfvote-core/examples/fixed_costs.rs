@@ -188,28 +188,36 @@ fn main() {
             21,
         );
         println!("{:<28} {ms:8.3} ms", "16 x tight layout");
-        for m in [3072usize, 1536, 768, 384, 192, 96, 48, 24, 12] {
+        // The schedule of `preemptive_winner` for 4096 voters: all hypotheses on 64 voters, then
+        // a quarter, halving on blocks of 128 down to 48, which get loose counts on every voter.
+        for (m, block) in [
+            (3072usize, 64usize),
+            (768, 128),
+            (384, 128),
+            (192, 128),
+            (96, 128),
+        ] {
             let mut out = vec![0i64; m];
             let ms = min_ms(
                 || {
                     for _ in 0..k {
-                        voters.range_scores(tight.as_ref(), 0..128, &hyps[..m], &mut out);
+                        voters.range_scores(tight.as_ref(), 0..block, &hyps[..m], &mut out);
                     }
                 },
                 21,
             );
-            println!("16 x block {m:5} hyps x 128  {ms:8.3} ms");
+            println!("16 x block {m:5} hyps x {block:3}  {ms:8.3} ms");
         }
+        let mut loose = vec![0u32; 48];
         let ms = min_ms(
             || {
                 for _ in 0..k {
-                    for &hh in &hyps[..8] {
-                        std::hint::black_box(voters.count_inliers(hh));
-                    }
+                    voters.loose_counts(&hyps[..48], &mut loose);
+                    std::hint::black_box(&loose);
                 }
             },
             21,
         );
-        println!("{:<28} {ms:8.3} ms", "16 x 8 count_inliers");
+        println!("{:<28} {ms:8.3} ms", "16 x 48 loose counts");
     });
 }

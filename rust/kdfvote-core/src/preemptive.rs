@@ -1,14 +1,14 @@
 //! Preemptive scoring (Nistér, "Preemptive RANSAC for live structure and motion estimation",
 //! ICCV 2003): score every hypothesis on a short first block of voters and keep the best
 //! quarter, then score the survivors on the next block and keep the better half, and so on; the
-//! last 64 are scored on every voter and the usual rule (`winner.rs`) picks among them. About
-//! M·B (M hypotheses, blocks of B voters) + 64·N voter tests instead of M·N.
+//! last 48 are scored on every voter and the usual rule (`winner.rs`) picks among them. About
+//! M·B (M hypotheses, blocks of B voters) + 48·N voter tests instead of M·N.
 //!
 //! The schedule was chosen on 120 noisy scenes × 16 keypoints against the exhaustive vote
-//! (docs/speed.md): Nistér's plain halving from 8 survivors was 1.7 and 3.3 points behind it
-//! within 1 px at σ 1 px / 40 % outliers and σ 1.5 / 50 %; this one is level at both, and
-//! cheaper, since the first block (all M hypotheses) is half as long and the next has a quarter
-//! of them.
+//! (docs/speed.md): Nistér's plain halving down to 8 was 1.7 and 3.3 points behind it within
+//! 1 px at σ 1 px / 40 % outliers and σ 1.5 / 50 %; this one is within 0.4 points at both (32
+//! finalists: 1.0 behind; 64: level, but slower), and cheaper, since the first block (all M
+//! hypotheses) is half as long and the next has a quarter of them.
 //!
 //! Blocks are consecutive in the order [`stride_order`] gives, which spreads them over the object
 //! even when the voters are every mask pixel in row-major order. Partial counts are exact (f64),
@@ -22,7 +22,7 @@ use crate::winner::select_winner;
 use crate::Point;
 
 /// Hypotheses left when the halving stops; they are scored on every voter.
-pub const FINAL_SURVIVORS: usize = 64;
+pub const FINAL_SURVIVORS: usize = 48;
 
 /// The first block's survivors: 1 in this many (later blocks keep half).
 pub const FIRST_KEEP_ONE_IN: usize = 4;
