@@ -53,6 +53,20 @@ def timed(fn, repeats: int) -> float:
     return min(times)
 
 
+def timed_together(fns: dict, repeats: int) -> dict[str, float]:
+    """The fastest of ``repeats`` calls of each of ``fns``, called in turns (one call of each
+    per round) after a warm-up of each."""
+    for fn in fns.values():
+        fn()
+    best = dict.fromkeys(fns, float("inf"))
+    for _ in range(repeats):
+        for name, fn in fns.items():
+            t0 = time.perf_counter()
+            fn()
+            best[name] = min(best[name], time.perf_counter() - t0)
+    return best
+
+
 def c_loop():
     """The compiled C loop as a callable, or None (with the reason) without a compiler."""
     cc = shutil.which(os.environ.get("CC", "cc"))
@@ -185,17 +199,19 @@ def main(argv=None) -> int:
         f"load average: {os.getloadavg()[0]:.1f}"
     )
 
-    t = {}
     vote = kdfvote.vote
-    t["full_noisy"] = timed(lambda: vote(noisy, mask, **FULL), rep)
-    t["full_exact"] = timed(lambda: vote(exact, mask, **FULL), rep)
-    t["small_noisy"] = timed(lambda: vote(noisy, mask, **SMALL), rep)
-    t["small_exact"] = timed(lambda: vote(exact, mask, **SMALL), rep)
-    t["full_noisy_preemptive"] = timed(
-        lambda: vote(noisy, mask, strategy="preemptive", **FULL), rep
-    )
-    t["full_exact_preemptive"] = timed(
-        lambda: vote(exact, mask, strategy="preemptive", **FULL), rep
+    # The 2-thread Rust timings in turns, so that a slow spell of this shared machine hits
+    # all of them alike and not only the one being timed (the ratios compare them).
+    t = timed_together(
+        {
+            "full_noisy": lambda: vote(noisy, mask, **FULL),
+            "full_exact": lambda: vote(exact, mask, **FULL),
+            "small_noisy": lambda: vote(noisy, mask, **SMALL),
+            "small_exact": lambda: vote(exact, mask, **SMALL),
+            "full_noisy_preemptive": lambda: vote(noisy, mask, strategy="preemptive", **FULL),
+            "full_exact_preemptive": lambda: vote(exact, mask, strategy="preemptive", **FULL),
+        },
+        rep,
     )
     # Last: right after a run on a 1-thread pool, the 2-thread runs here came out ~1.6x slower
     # for some 100 ms (the scheduler still had both workers on one vCPU; measured 3.4 -> 5.6 ms

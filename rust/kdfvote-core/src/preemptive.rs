@@ -176,11 +176,9 @@ pub fn preemptive_winner(
         s.keep_best(keep, &mut histogram);
         (start, first) = (end, false);
     }
-    // The last few on every voter: loose counts from the f32 kernel, and the usual exact rule
-    // (`select_winner`, f64 only for those that can still win), as the exhaustive vote does.
-    let mut loose: Vec<u32> = vec![0; s.point.len()];
-    voters.loose_counts(&s.point, &mut loose);
-    let (j, count) = select_winner(&s.point, &loose, &voters)?;
+    // The last few on every voter, exact where it matters, and the usual rule.
+    let counts = voters.contender_counts(tight.as_ref(), &s.point);
+    let (j, count) = select_winner(&s.point, &counts, &voters)?;
     Ok((s.index[j] as usize, count))
 }
 

@@ -241,6 +241,32 @@ impl Voters {
         self.margin.as_ref().map(|_| self.kernel_voters(-1.0))
     }
 
+    /// Counts of a few hypotheses on every voter for [`crate::winner::select_winner`]: exact
+    /// for each one that can reach the best count, an upper bound below it for the rest. The
+    /// f32 kernel gives loose and tight counts in one pass; the best tight count is a floor
+    /// under the winner's, and only a hypothesis whose loose count reaches it while the two
+    /// disagree is counted in f64. With exact counts `select_winner` fits only the hypotheses
+    /// tied at the top (with loose ones it fitted every one near the top).
+    pub fn contender_counts(&self, tight: Option<&KernelVoters>, hyps: &[Point]) -> Vec<u32> {
+        let n = self.n;
+        let Some(tight) = tight.filter(|_| self.margin.is_some()) else {
+            return hyps
+                .iter()
+                .map(|&h| self.count_range(h, 0, n) as u32)
+                .collect();
+        };
+        let rel: Vec<[f32; 2]> = hyps.iter().map(|&h| self.relative(h)).collect();
+        let (mut hi, mut lo) = (vec![0u32; hyps.len()], vec![0u32; hyps.len()]);
+        kernel::count_range_pair(&self.loose, tight, 0..n, &rel, &mut hi, &mut lo);
+        let floor = lo.iter().copied().max().unwrap_or(0);
+        for (j, &h) in hyps.iter().enumerate() {
+            if hi[j] >= floor && hi[j] != lo[j] {
+                hi[j] = self.count_range(h, 0, n) as u32;
+            }
+        }
+        hi
+    }
+
     /// Exact counts of `hyps` on the voters in `range` (a block: it starts at a multiple of
     /// [`kernel::LANES`] and ends at one or at the last voter), in parallel on the current pool:
     /// the f32 kernel with loose and `tight` bounds, the f64 test where they disagree.

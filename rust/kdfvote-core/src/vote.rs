@@ -243,33 +243,29 @@ pub(crate) fn object_pixels(mask: &[u8], shape: FieldShape) -> Result<Vec<Vec<u3
     }
 }
 
-/// The object pixels of each mask, empty ones included. Eight mask bytes are tested at once,
-/// so the background costs a compare per 8 pixels.
+/// The object pixels of each mask, empty ones included. A first pass counts them (a plain sum,
+/// which vectorises); the second writes every pixel's index and advances past the object ones
+/// only, without a branch (an `if` per pixel mispredicted at every edge of the mask: this
+/// serial scan was 5 % of a preemptive vote), skipping eight background pixels at a time.
 fn object_pixel_lists(mask: &[u8], shape: FieldShape) -> Vec<Vec<u32>> {
     let hw = shape.pixels();
     (0..shape.batch)
         .into_par_iter()
         .map(|b| {
             let m = &mask[b * hw..(b + 1) * hw];
-            let mut out = Vec::new();
-            let words = m.chunks_exact(8);
-            let tail = words.remainder();
-            for (w, bytes) in words.enumerate() {
-                if u64::from_ne_bytes(bytes.try_into().expect("8 bytes")) != 0 {
-                    let base = (8 * w) as u32;
-                    out.extend(
-                        (0..8u32)
-                            .filter(|&i| bytes[i as usize] != 0)
-                            .map(|i| base + i),
-                    );
+            let count = m.iter().map(|&v| (v != 0) as usize).sum::<usize>();
+            let mut out = vec![0u32; count + 1]; // + 1: the slot written past the last pixel
+            let mut n = 0;
+            for (w, bytes) in m.chunks(8).enumerate() {
+                if bytes.len() == 8 && u64::from_ne_bytes(bytes.try_into().expect("8")) == 0 {
+                    continue;
+                }
+                for (i, &v) in bytes.iter().enumerate() {
+                    out[n] = (8 * w + i) as u32;
+                    n += (v != 0) as usize;
                 }
             }
-            let base = (hw - tail.len()) as u32;
-            out.extend(
-                (0..tail.len() as u32)
-                    .filter(|&i| tail[i as usize] != 0)
-                    .map(|i| base + i),
-            );
+            out.truncate(n);
             out
         })
         .collect()

@@ -60,6 +60,10 @@ pub(crate) fn evaluate(
     evaluate_portable(v, h, loose, best)
 }
 
+/// [`evaluate_portable`] in AVX-512 registers: lane l holds what the portable loop's lane l
+/// does, with the same operations in the same order (no fused multiply-add; square roots are
+/// correctly rounded on both), so the results are the same bits. LLVM left the portable loop's
+/// square roots scalar, and the finalists' fits took 10 % of a preemptive vote.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
 unsafe fn evaluate_avx512(
@@ -68,7 +72,60 @@ unsafe fn evaluate_avx512(
     loose: u32,
     best: Option<(i64, f64)>,
 ) -> Option<(i64, f64)> {
-    evaluate_portable(v, h, loose, best)
+    use std::arch::x86_64::*;
+    let n = v.len();
+    let padded = v.x.len();
+    debug_assert_eq!(padded % EXACT_BLOCK, 0);
+    let (hx, hy) = (_mm512_set1_pd(h[0]), _mm512_set1_pd(h[1]));
+    let one = _mm512_set1_epi64(1);
+    let mut count = _mm512_setzero_si512();
+    let mut sum = _mm512_setzero_pd();
+    let lanes = |sum: __m512d| {
+        let mut s = [0f64; L];
+        // SAFETY: s holds 8 f64.
+        unsafe { _mm512_storeu_pd(s.as_mut_ptr(), sum) };
+        s
+    };
+    let mut start = 0;
+    while start < padded {
+        let end = start + EXACT_BLOCK;
+        let mut i = start;
+        while i < end {
+            // SAFETY: i + L <= end <= padded, the length of all five arrays.
+            let (x, y, r, lo, hi) = unsafe {
+                (
+                    _mm512_loadu_pd(v.x.as_ptr().add(i)),
+                    _mm512_loadu_pd(v.y.as_ptr().add(i)),
+                    _mm512_loadu_pd(v.r.as_ptr().add(i)),
+                    _mm512_loadu_pd(v.lo2.as_ptr().add(i)),
+                    _mm512_loadu_pd(v.hi2.as_ptr().add(i)),
+                )
+            };
+            let dx = _mm512_sub_pd(hx, x);
+            let dy = _mm512_sub_pd(hy, y);
+            let d2 = _mm512_add_pd(_mm512_mul_pd(dx, dx), _mm512_mul_pd(dy, dy));
+            let inlier = _mm512_mask_cmp_pd_mask::<_CMP_LT_OQ>(
+                _mm512_cmp_pd_mask::<_CMP_GT_OQ>(d2, lo),
+                d2,
+                hi,
+            );
+            let res = _mm512_sub_pd(_mm512_sqrt_pd(d2), r);
+            // The portable loop adds 0.0 for an outlier: the same as not adding (sums are >= 0).
+            sum = _mm512_mask_add_pd(sum, inlier, sum, _mm512_mul_pd(res, res));
+            count = _mm512_mask_add_epi64(count, inlier, count, one);
+            i += L;
+        }
+        start = end;
+        if let Some((best_count, best_fit)) = best {
+            let so_far = _mm512_reduce_add_epi64(count);
+            let reachable = (loose as i64).min(so_far + n.saturating_sub(start) as i64);
+            if reachable < best_count || (reachable == best_count && reduce(&lanes(sum)) > best_fit)
+            {
+                return None;
+            }
+        }
+    }
+    Some((_mm512_reduce_add_epi64(count), reduce(&lanes(sum))))
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -230,6 +287,48 @@ mod tests {
             .map(|p| (((p[0] - k[0]).powi(2) + (p[1] - k[1]).powi(2)).sqrt() as f32) as f64)
             .collect();
         (points, radii)
+    }
+
+    #[test]
+    #[cfg(target_arch = "x86_64")]
+    fn the_avx512_fit_is_the_portable_one_bit_for_bit() {
+        if !std::arch::is_x86_feature_detected!("avx512f") {
+            return;
+        }
+        let k = [17.25, 9.5];
+        let (points, mut radii) = exact_circles(k, 333); // not a multiple of 64: padding
+        for (i, r) in radii.iter_mut().enumerate() {
+            *r += ((i * 2654435761) % 1000) as f64 / 1000.0 - 0.5; // noise, some outliers
+        }
+        let v = Voters::new(&points, &radii, 0.4);
+        for j in 0..200 {
+            let h = [
+                k[0] + 0.37 * (j % 13) as f64 - 2.0,
+                k[1] - 0.29 * (j % 7) as f64 + 1.0,
+            ];
+            let full = evaluate_portable(&v, h, u32::MAX, None).unwrap();
+            // SAFETY: the CPU supports AVX-512F, checked above.
+            let fast = unsafe { evaluate_avx512(&v, h, u32::MAX, None) }.unwrap();
+            assert_eq!(full.0, fast.0);
+            assert_eq!(full.1.to_bits(), fast.1.to_bits(), "hypothesis {h:?}");
+            // The early drop decides alike, at the bound and either side of it.
+            for best in [
+                (full.0, full.1),
+                (full.0, full.1 * 0.999),
+                (full.0 + 1, 0.0),
+                (full.0 - 1, 1e9),
+            ] {
+                for loose in [full.0 as u32, u32::MAX] {
+                    let a = evaluate_portable(&v, h, loose, Some(best));
+                    // SAFETY: as above.
+                    let b = unsafe { evaluate_avx512(&v, h, loose, Some(best)) };
+                    assert_eq!(
+                        a.map(|e| (e.0, e.1.to_bits())),
+                        b.map(|e| (e.0, e.1.to_bits()))
+                    );
+                }
+            }
+        }
     }
 
     #[test]
