@@ -287,6 +287,27 @@ fn invalid_distance(kdf: &[f32], shape: FieldShape, i: usize) -> VoteError {
     }
 }
 
+/// Division of pixel indices by the image width without a division instruction (one per voter
+/// was 2 % of a vote): Lemire's quotient ((M · i) >> 64) with M = ⌊(2⁶⁴ − 1) / w⌋ + 1, exact
+/// for every 32-bit i and w ("Faster remainder by direct computation", 2019).
+struct RowDivisor {
+    magic: u128, // 2⁶⁴ itself for w = 1, hence u128
+}
+
+impl RowDivisor {
+    fn new(width: usize) -> Self {
+        let w = u32::try_from(width).expect("pixel indices are u32, so the width is one");
+        RowDivisor {
+            magic: (u64::MAX / w.max(1) as u64) as u128 + 1,
+        }
+    }
+
+    #[inline(always)]
+    fn quotient(&self, i: u32) -> u32 {
+        ((self.magic * i as u128) >> 64) as u32
+    }
+}
+
 /// Vote one field: `object` lists the mask's pixels (row-major indices, ascending).
 pub fn vote_one(
     field: &[f32],
@@ -314,9 +335,13 @@ pub fn vote_one(
             covariance: params.refine.is_on().then_some([[f64::NAN; 2]; 2]),
         });
     }
+    let row = RowDivisor::new(width);
     let points: Vec<Point> = candidates
         .iter()
-        .map(|&i| [(i as usize % width) as f64, (i as usize / width) as f64])
+        .map(|&i| {
+            let y = row.quotient(i);
+            [(i - y * width as u32) as f64, y as f64]
+        })
         .collect();
     let radii: Vec<f64> = candidates
         .iter()
@@ -452,6 +477,33 @@ mod tests {
         };
         let r = vote(&kdf, &mask, shape(1, 1, h, w), &params).unwrap()[0];
         assert!(r.keypoint[0].is_nan() && r.score == 0 && r.n_voters == 0);
+    }
+
+    #[test]
+    fn row_divisor_is_exact() {
+        for w in [
+            1usize,
+            2,
+            3,
+            7,
+            64,
+            100,
+            255,
+            256,
+            640,
+            641,
+            4097,
+            65535,
+            1 << 20,
+        ] {
+            let d = RowDivisor::new(w);
+            let s = Stream::new(3, w as u64, Purpose::Voters);
+            let edges = [0u32, 1, w as u32 - 1, w as u32, u32::MAX - 1, u32::MAX];
+            let random = (0..2000).map(|c| s.below(c, u32::MAX as u64) as u32);
+            for i in edges.into_iter().chain(random) {
+                assert_eq!(d.quotient(i), i / w as u32, "{i} / {w}");
+            }
+        }
     }
 
     #[test]
