@@ -102,6 +102,23 @@ class TestPreemptive:
         assert (pre.scores >= 0.97 * ex.scores).all()
         assert np.median(err_pre) < 2 * np.median(err_ex) + 0.1
 
+    def test_as_accurate_as_exhaustive_on_hard_fields(self):
+        # sigma 1 px and 40 % outliers, where Nistér's plain halving down to 8 finalists fell
+        # 1.7 points behind within 1 px (docs/speed.md); the schedule keeps within 0.5 over
+        # 120 scenes, and within 2 (a few of the 160 keypoints) over these 10.
+        hits = {"exhaustive": [], "preemptive": []}
+        for seed in range(10):
+            rng = np.random.default_rng(9000 + seed)
+            kps = rng.uniform(-50, 300, (16, 2))
+            kdf = corrupt(exact_field(kps, 256, 256), rng, sigma=1.0, outliers=0.4)
+            mask = blob(256, 256, rng, n=8)
+            for strategy, h in hits.items():
+                res = kdfvote.vote(kdf, mask, strategy=strategy, seed=seed)
+                h.extend(np.linalg.norm(res.keypoints - kps, axis=1) < 1.0)
+        within = {k: 100 * np.mean(v) for k, v in hits.items()}
+        assert within["exhaustive"] > 85, within  # the fields are hard, not hopeless
+        assert abs(within["preemptive"] - within["exhaustive"]) <= 2.0, within
+
     def test_thread_counts_agree(self):
         kdf, mask, _ = _scene(1, noisy=True)
         runs = [
