@@ -60,8 +60,8 @@ def vote(
         strategy: "exhaustive" scores every hypothesis on every voter; "preemptive" (Nistér's
             preemptive RANSAC) scores all hypotheses on a short block of voters and keeps the
             best quarter, then halves on further blocks, and picks among the last 48 on every
-            voter: about 4x faster, as accurate on noisy fields (see docs/speed.md). Not
-            available on the torch backend.
+            voter: about 4x faster, within half a point of the exhaustive vote's keypoints
+            within 1 px on noisy fields (docs/speed.md). Not available on the torch backend.
 
     Returns:
         A :class:`VoteResult`.
