@@ -77,8 +77,14 @@ thread_local! {
     static LAST_ORDER: std::cell::RefCell<Vec<usize>> = const { std::cell::RefCell::new(Vec::new()) };
 }
 
+/// Orders up to this length are kept per thread (512 KB); longer ones are built each time.
+const CACHED_ORDER_MAX: usize = 1 << 16;
+
 /// `f` of [`stride_order`]`(n)`, built once per thread for consecutive calls with the same n.
 pub fn with_stride_order<R>(n: usize, f: impl FnOnce(&[usize]) -> R) -> R {
+    if n > CACHED_ORDER_MAX {
+        return f(&stride_order(n));
+    }
     LAST_ORDER.with(|cell| {
         let mut order = cell.borrow_mut();
         if order.len() != n {
@@ -197,6 +203,25 @@ mod tests {
         // Neighbours in the order are far apart in the input.
         let o = stride_order(1000);
         assert!(o.windows(2).all(|w| w[0].abs_diff(w[1]) > 100));
+    }
+
+    #[test]
+    fn the_cached_order_is_the_order() {
+        for n in [
+            5usize,
+            5,
+            97,
+            5,
+            CACHED_ORDER_MAX,
+            CACHED_ORDER_MAX + 3,
+            4096,
+        ] {
+            assert_eq!(
+                with_stride_order(n, |o| o.to_vec()),
+                stride_order(n),
+                "n = {n}"
+            );
+        }
     }
 
     #[test]
