@@ -193,6 +193,19 @@ class TestVoteExceptions:
         with pytest.raises(ValueError, match="mask.*empty"):
             kdfvote.vote(kdf, np.zeros_like(mask), backend=backend)
 
+    @pytest.mark.parametrize("backend", ["native", "reference"])
+    def test_the_first_bad_distance_is_named_before_an_empty_mask(self, scene, backend):
+        kdf, mask = scene
+        k = np.stack([kdf, kdf])  # (2, K, H, W): the core checks each field in its own task
+        m = np.stack([np.zeros_like(mask), mask])
+        k[1, 1, 4, 5] = -3.0
+        k[1, 0, 7, 2] = np.nan  # earlier in (b, k, y, x) order
+        with pytest.raises(ValueError, match=r"kdf.*\[1, 0, 7, 2\]"):
+            kdfvote.vote(k, m, backend=backend)
+        k[1, 0, 7, 2] = k[1, 1, 4, 5] = 1.0
+        with pytest.raises(ValueError, match="mask.*0 is empty"):
+            kdfvote.vote(k, m, backend=backend)
+
     def test_bad_shapes(self, scene):
         kdf, mask = scene
         with pytest.raises(ValueError, match="kdf.*ndim"):
