@@ -3,10 +3,13 @@ the torch backend and (optionally) the NumPy reference, all in this process on t
 
 The paper's settings: K = 16 keypoints, 4096 voters, 1024 triplets (3072 hypotheses) and 64
 triplets (192 hypotheses, the paper's run-time setting). Prints the ratios issue 12 asks for, the
-preemptive strategy's speed and accuracy, and scaling tables (time against n_voters, hypotheses,
-K, threads and batch). Writes bench/results/vote.json and, with matplotlib, bench/results/vote.png.
+preemptive strategy's speed and accuracy (synthetic scenes at three noise levels, and LM-O
+ground-truth fields where ../shared/data has them), and scaling tables (time against n_voters,
+hypotheses, K, threads and batch). Writes bench/results/vote.json and, with matplotlib,
+bench/results/vote.png.
 
-    python bench/vote.py [--repeats 5] [--size 256] [--reference] [--no-torch]
+    python bench/vote.py [--repeats 21] [--size 256] [--reference] [--no-torch] [--no-scaling]
+                         [--accuracy-scenes 24] [--lmo-instances 30]
 """
 
 from __future__ import annotations
@@ -165,7 +168,7 @@ def lmo_accuracy(n_instances: int, noise=((0.5, 0.2), (1.0, 0.4))) -> dict | str
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--repeats", type=int, default=21, help="calls per timing (the fastest counts)")
     ap.add_argument("--size", type=int, default=256)
     ap.add_argument("--keypoints", type=int, default=16)
     ap.add_argument("--reference", action="store_true", help="also time the NumPy reference")
