@@ -109,6 +109,20 @@ fn count_range_pair_on(
     {
         if isa == Isa::Avx512 && std::arch::is_x86_feature_detected!("avx512f") {
             let end = checked_range(loose, &range);
+            if end - range.start <= PACKED_MAX {
+                // SAFETY: the CPU supports AVX-512F, checked just above.
+                return unsafe {
+                    x86::count_pair_packed_avx512(
+                        loose,
+                        tight,
+                        range.start,
+                        end,
+                        hyps,
+                        loose_out,
+                        tight_out,
+                    )
+                };
+            }
             // SAFETY: the CPU supports AVX-512F, checked just above.
             return unsafe {
                 x86::count_pair_avx512(loose, tight, range.start, end, hyps, loose_out, tight_out)
@@ -119,6 +133,11 @@ fn count_range_pair_on(
     count_range_on(isa, loose, range.clone(), hyps, loose_out);
     count_range_on(isa, tight, range, hyps, tight_out);
 }
+
+/// Ranges up to this many voters are counted with both counts packed in one accumulator
+/// (tight in the low 16 bits, loose in the high 16), so each hypothesis needs one horizontal
+/// sum instead of two: for a preemptive block of 64 voters the sums were a third of the work.
+const PACKED_MAX: usize = 0xFFFF;
 
 /// The end of `range` rounded up to a whole SIMD step, after checking that the range is a
 /// block of whole steps (a range may end inside a step only where the rest is padding, which
@@ -301,6 +320,66 @@ mod x86 {
         }
     }
 
+    /// [`count_pair_avx512`] with both counts in one accumulator per hypothesis: tight in the
+    /// low 16 bits, loose in the high 16. Exact while a range has at most 0xFFFF voters, so
+    /// that neither count can carry into the other.
+    #[target_feature(enable = "avx512f")]
+    pub(super) unsafe fn count_pair_packed_avx512(
+        loose: &KernelVoters,
+        tight: &KernelVoters,
+        start: usize,
+        end: usize,
+        hyps: &[[f32; 2]],
+        loose_out: &mut [u32],
+        tight_out: &mut [u32],
+    ) {
+        debug_assert!(end - start <= 0xFFFF);
+        let (one_t, one_l) = (_mm512_set1_epi32(1), _mm512_set1_epi32(1 << 16));
+        let outs = loose_out.chunks_mut(GROUP).zip(tight_out.chunks_mut(GROUP));
+        for (g, (lo_o, ti_o)) in groups(hyps).zip(outs) {
+            let hx: [__m512; GROUP] = std::array::from_fn(|j| _mm512_set1_ps(g[j][0]));
+            let hy: [__m512; GROUP] = std::array::from_fn(|j| _mm512_set1_ps(g[j][1]));
+            let mut acc = [_mm512_setzero_si512(); GROUP];
+            let mut i = start;
+            while i < end {
+                // SAFETY: i + LANES <= end <= len; both layouts have the same (padded) length.
+                let (x, y, lo_l, hi_l, lo_t, hi_t) = unsafe {
+                    (
+                        _mm512_loadu_ps(loose.x.as_ptr().add(i)),
+                        _mm512_loadu_ps(loose.y.as_ptr().add(i)),
+                        _mm512_loadu_ps(loose.lo2.as_ptr().add(i)),
+                        _mm512_loadu_ps(loose.hi2.as_ptr().add(i)),
+                        _mm512_loadu_ps(tight.lo2.as_ptr().add(i)),
+                        _mm512_loadu_ps(tight.hi2.as_ptr().add(i)),
+                    )
+                };
+                for j in 0..GROUP {
+                    let dx = _mm512_sub_ps(hx[j], x);
+                    let dy = _mm512_sub_ps(hy[j], y);
+                    let d2 = _mm512_fmadd_ps(dy, dy, _mm512_mul_ps(dx, dx));
+                    let in_l = _mm512_mask_cmp_ps_mask::<_CMP_LT_OQ>(
+                        _mm512_cmp_ps_mask::<_CMP_GT_OQ>(d2, lo_l),
+                        d2,
+                        hi_l,
+                    );
+                    let in_t = _mm512_mask_cmp_ps_mask::<_CMP_LT_OQ>(
+                        _mm512_cmp_ps_mask::<_CMP_GT_OQ>(d2, lo_t),
+                        d2,
+                        hi_t,
+                    );
+                    acc[j] = _mm512_mask_add_epi32(acc[j], in_l, acc[j], one_l);
+                    acc[j] = _mm512_mask_add_epi32(acc[j], in_t, acc[j], one_t);
+                }
+                i += LANES;
+            }
+            for j in 0..lo_o.len() {
+                let both = _mm512_reduce_add_epi32(acc[j]) as u32;
+                lo_o[j] = both >> 16;
+                ti_o[j] = both & 0xFFFF;
+            }
+        }
+    }
+
     /// 8 f32 lanes; a passing compare is all ones (-1), so subtracting it counts.
     #[target_feature(enable = "avx2,fma")]
     pub(super) unsafe fn count_avx2(
@@ -439,6 +518,33 @@ mod tests {
                 count_range_on(Isa::Portable, &loose, range.clone(), &hyps, &mut wl);
                 count_range_on(Isa::Portable, &tight, range.clone(), &hyps, &mut wt);
                 assert_eq!((l, t), (wl, wt), "{isa:?} {range:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn packed_counts_hold_up_to_their_limit_and_longer_ranges_are_unpacked() {
+        // Every voter supports every (finite) hypothesis in `all`; none does in `none`.
+        let layout = |n: usize, lo: f32, hi: f32| {
+            let mut v = KernelVoters {
+                x: (0..n).map(|i| (i % 100) as f32).collect(),
+                y: (0..n).map(|i| (i / 100) as f32).collect(),
+                lo2: vec![lo; n],
+                hi2: vec![hi; n],
+            };
+            v.pad();
+            v
+        };
+        let hyps = [[1.5f32, 2.5], [-3.0, 40.0], [7.0, 7.0]];
+        for n in [PACKED_MAX - 15, PACKED_MAX, PACKED_MAX + 1, PACKED_MAX + 40] {
+            let all = layout(n, -1.0, f32::INFINITY);
+            let none = layout(n, f32::INFINITY, f32::NEG_INFINITY);
+            for isa in [Isa::Avx512, Isa::Portable] {
+                let (mut l, mut t) = ([0; 3], [0; 3]);
+                count_range_pair_on(isa, &all, &none, 0..n, &hyps, &mut l, &mut t);
+                assert_eq!((l, t), ([n as u32; 3], [0; 3]), "{isa:?} n = {n}");
+                count_range_pair_on(isa, &none, &all, 0..n, &hyps, &mut l, &mut t);
+                assert_eq!((l, t), ([0; 3], [n as u32; 3]), "{isa:?} n = {n}");
             }
         }
     }
