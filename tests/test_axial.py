@@ -6,7 +6,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from kdfvote.axial import axis_of, canonical_roll, is_collinear, solve_axis_pose
+from kdfvote.axial import (
+    axis_of,
+    canonical_roll,
+    is_collinear,
+    mask_axis,
+    onto_mask_axis,
+    solve_axis_pose,
+)
 from kdfvote.geometry import project, random_rotation
 
 from conftest import require
@@ -120,6 +127,50 @@ class TestSolveAxisPose:
             solve_axis_pose(SWAB, uv, K)
 
 
+class TestMaskAxis:
+    """The symmetry axis of an elongated mask, and keypoints moved onto it."""
+
+    @staticmethod
+    def _stick(angle: float, half_width: float = 2.0):
+        from kdfvote.data.scenes import stick
+
+        c, s = np.cos(angle), np.sin(angle)
+        a, b = (100 - 70 * c, 90 - 70 * s), (100 + 70 * c, 90 + 70 * s)
+        return stick(180, 200, a, b, half_width), np.array([c, s])
+
+    @pytest.mark.parametrize("angle", [0.0, 0.4, 1.3, 2.5])
+    def test_the_axis_of_a_stick(self, angle):
+        mask, u = self._stick(angle)
+        centre, direction = mask_axis(mask)
+        np.testing.assert_allclose(centre, [100, 90], atol=0.3)
+        assert abs(abs(direction @ u) - 1) < 1e-4
+
+    def test_mirror_images_meet_on_the_axis(self):
+        mask, u = self._stick(0.7)
+        n = np.array([-u[1], u[0]])
+        on_axis = np.array([100, 90]) + np.outer([-50.0, 10.0, 60.0], u)
+        offsets = np.array([[4.0], [-3.0], [4.5]])
+        moved = onto_mask_axis(on_axis + offsets * n, mask)
+        np.testing.assert_allclose(moved, on_axis, atol=0.3)
+        # the position along the axis is kept; a keypoint the vote missed stays missing
+        got = onto_mask_axis(np.array([[np.nan, np.nan], [100.0, 90.0]]), mask)
+        assert np.isnan(got[0]).all() and np.isfinite(got[1]).all()
+
+    def test_a_round_or_tiny_mask_has_no_axis(self):
+        ys, xs = np.mgrid[0:60, 0:60]
+        disc = np.hypot(xs - 30, ys - 30) < 20
+        assert mask_axis(disc) is None
+        assert mask_axis(np.eye(60)[:2]) is None  # 2 pixels
+        k = np.array([[31.0, 12.0]])
+        np.testing.assert_array_equal(onto_mask_axis(k, disc), k)
+
+    def test_bad_input(self):
+        with pytest.raises(ValueError, match="mask"):
+            mask_axis(np.ones((3, 4, 5)))
+        with pytest.raises(ValueError, match="keypoints"):
+            onto_mask_axis(np.ones((3, 3)), np.ones((4, 4)))
+
+
 class TestToyChain:
     """Exact toy fields -> vote -> axis pose: the pose up to roll, roll-invariant errors zero."""
 
@@ -133,7 +184,13 @@ class TestToyChain:
         ds = SwabDataset(3, seed=4242)
         for item in ds:
             d = field(item["keypoints_2d"], 256, 256)
-            pose = pose_from_fields(d, item["mask"], item["K"], ds.keypoints_3d, weighted=False)
+            # Moved onto the mask's principal line (the default) the keypoints are off by the
+            # line's own error, ~0.1 px under perspective; the vote alone is exact.
+            folded = pose_from_fields(d, item["mask"], item["K"], ds.keypoints_3d, weighted=False)
+            np.testing.assert_allclose(folded.keypoints_2d, item["keypoints_2d"], atol=0.3)
+            pose = pose_from_fields(
+                d, item["mask"], item["K"], ds.keypoints_3d, weighted=False, onto_axis=False
+            )
             assert pose.solver == "axis"
             Rg, tg = canonical_roll(item["R"], item["t"], ds.keypoints_3d)
             np.testing.assert_allclose(pose.keypoints_2d, item["keypoints_2d"], atol=0.02)

@@ -3,11 +3,12 @@
 The seeds here are used nowhere else (training used 0 and 1, the validation split 2000, the demo
 31337). The bounds are issue 8's bar: at least 90 % of scenes with every reprojected keypoint
 within 5 px, and a median of each scene's largest error under 2 px. The model that ships today
-gets 100 % and 1.60 px on these 24 scenes (other held-out scenes: seed 4242, 100 scenes, 97 % and
-1.58 px; seed 5151, 300 scenes, 98 % and 1.70 px), with the vote refined on log distances
+gets 100 % and 0.84 px on these 24 scenes (other held-out scenes: seed 4242, 100 scenes, 100 %
+and 0.90 px; seed 5151, 300 scenes, 98 % and 0.90 px), with the vote refined on log distances
 (``refine="log"``, the estimator's default for distance networks) and limited to 48 px (chosen
-on the val split); refined in pixels with the 64 px training limit, the same weights got 91 % and
-2.35 px on seed 4242.
+on the val split), and the keypoints moved onto the mask's symmetry axis before the axis pose
+(``onto_axis``, the default). Without that step: 100 % and 1.60 px here, 97 % and 1.58 px on
+seed 4242; refined in pixels with the 64 px training limit as well, 91 % and 2.35 px there.
 """
 
 from __future__ import annotations
@@ -59,6 +60,26 @@ def test_held_out_scenes(est):
     worst = np.asarray(worst)
     assert np.mean(worst < 5.0) >= 0.9, worst
     assert np.median(worst) < 2.0, worst
+
+
+def test_keypoints_moved_onto_the_mask_axis_halve_the_error(est):
+    """The vote lands a keypoint on the swab's axis on one of two mirror images either side of
+    it; the axis pose moves the keypoints onto the mask's symmetry axis first (the default).
+    On held-out scenes that halves the 2D projection error (0.42 against 1.01 px median on
+    these, 0.50 against 1.05 px on 300 others)."""
+    unfolded = PoseEstimator.pretrained("swab", onto_axis=False)
+    ds = SwabDataset(12, seed=909_090)
+    errs = {"folded": [], "unfolded": []}
+    for item in ds:
+        for name, e in (("folded", est), ("unfolded", unfolded)):
+            pose = e.estimate(item["image"], item["K"])
+            errs[name].append(scene_errors(pose, item, ds.mesh.vertices, ds.keypoints_3d))
+    proj = {k: np.array([e["proj_px"] for e in v]) for k, v in errs.items()}
+    assert np.median(proj["folded"]) < 0.7 < np.median(proj["unfolded"]), proj
+    assert np.mean(proj["folded"] < 1.0) >= 0.8, proj
+    # the keypoints the pose reports are the ones it used: on the axis, near the truth
+    kp = np.array([e["keypoint_px_median"] for e in errs["folded"]])
+    assert np.median(kp) < 1.0 < np.median([e["keypoint_px_median"] for e in errs["unfolded"]])
 
 
 def test_demo_writes_pictures(tmp_path, capsys):

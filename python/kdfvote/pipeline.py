@@ -120,6 +120,7 @@ def pose_from_fields(
     solver: str | None = None,
     min_voters: int = MIN_VOTERS,
     min_inliers: int = MIN_INLIERS,
+    onto_axis: bool = True,
     **vote_kwargs: Any,
 ) -> Pose:
     """Vote the keypoints of (K, H, W) fields over ``mask`` and solve PnP with ``K``.
@@ -135,6 +136,8 @@ def pose_from_fields(
             fewer inliers, are left out of PnP (:func:`supported_keypoints`).
         solver: None chooses from ``keypoints_3d``: "axis" (:func:`kdfvote.axial.solve_axis_pose`)
             when they are collinear, else "pnp"; or force one.
+        onto_axis: with the axis solver, move the keypoints onto ``mask``'s symmetry axis first
+            (:func:`pose_from_keypoints`).
         **vote_kwargs: passed to :func:`kdfvote.vote`.
     """
     kps3 = np.asarray(keypoints_3d, dtype=np.float64)
@@ -158,6 +161,8 @@ def pose_from_fields(
         min_voters=min_voters,
         min_inliers=min_inliers,
         solver=solver,
+        mask=mask,
+        onto_axis=onto_axis,
     )
 
 
@@ -173,11 +178,18 @@ def pose_from_keypoints(
     min_voters: int = MIN_VOTERS,
     min_inliers: int = MIN_INLIERS,
     solver: str | None = None,
+    mask: Any = None,
+    onto_axis: bool = True,
 ) -> Pose:
     """The pose from a vote's result (:class:`kdfvote.VoteResult` of the distance or direction
     vote): the supported keypoints (:func:`supported_keypoints`), then PnP or, for collinear
     ``keypoints_3d``, the axis solver (``solver=None`` chooses; "pnp" / "axis" force one).
-    ``Pose.used`` is what the final fit really used (RANSAC inliers, finite covariances)."""
+    ``Pose.used`` is what the final fit really used (RANSAC inliers, finite covariances).
+
+    ``mask`` (H, W), the voters' mask in the keypoints' pixels: with the axis solver and
+    ``onto_axis`` (default), the keypoints are first moved onto the mask's symmetry axis
+    (:func:`kdfvote.axial.onto_mask_axis`, when the mask is elongated), and ``Pose.keypoints_2d``
+    holds them as the fit used them."""
     kps3 = np.asarray(keypoints_3d, dtype=np.float64)
     solver = solver_for(kps3) if solver is None else solver
     if solver not in ("pnp", "axis"):
@@ -195,10 +207,13 @@ def pose_from_keypoints(
             "solver); the mask may be too small or the fields unusable"
         )
     cov_used = None if cov is None else cov[used]
+    keypoints = np.asarray(res.keypoints, dtype=np.float64)
     if solver == "axis":
-        from .geometry.axial import solve_axis_pose
+        from .geometry.axial import onto_mask_axis, solve_axis_pose
 
-        R, t = solve_axis_pose(kps3[used], res.keypoints[used], K, weights=cov_used)
+        if mask is not None and onto_axis:
+            keypoints = onto_mask_axis(keypoints, mask)
+        R, t = solve_axis_pose(kps3[used], keypoints[used], K, weights=cov_used)
     else:
         R, t, fitted = solve_pnp(
             kps3[used],
@@ -212,7 +227,7 @@ def pose_from_keypoints(
         used[np.flatnonzero(used)] = fitted
     n = np.maximum(np.asarray(res.n_voters)[used], 1)
     score = float(np.mean(np.asarray(res.scores)[used] / n))
-    return Pose(R, t, res.keypoints, res.inlier_ratio, res.covariance, used, solver, score)
+    return Pose(R, t, keypoints, res.inlier_ratio, res.covariance, used, solver, score)
 
 
 _FROM_MODEL: Any = object()  # "take it from the checkpoint" (None means "no limit")
@@ -235,7 +250,8 @@ class PoseEstimator:
       :func:`kdfvote.vote`): it regresses t = ln(D / r), so its errors are alike in t and grow
       with the distance in pixels (the shipped swab model on its val split: 97 % of scenes
       within 5 px, median 1.75 px, against 91 % and 2.43 px refined in pixels);
-    - collinear keypoints (an object with a symmetry axis) use the axis solver;
+    - collinear keypoints (an object with a symmetry axis) use the axis solver, after the
+      keypoints are moved onto the predicted mask's symmetry axis (``onto_axis``);
     - vote settings stored with the weights (``meta["vote"]``, chosen on the validation split)
       are the vote's defaults.
 
@@ -250,16 +266,17 @@ class PoseEstimator:
             with (None: all predicted-mask pixels vote).
         r: decode t = log(D / r) with this r (default: the network's).
         bf16: run the network in bf16 autocast on the CPU. None (the default) runs float32: bf16
-            is 1.6-2x faster here, but the vote amplifies its small field differences (the
-            shipped swab model: keypoints moved by 6.7 px median, scenes within 5 px 68 % vs
-            76 %; ``bench/pipeline.py``), so it is opt-in for the whole pipeline.
+            is 1.6-2x faster here, but it moves the fields by up to 0.04 in t and the shipped
+            swab model's voted keypoints by 0.17 px median (docs/speed.md), so it is opt-in.
         runtime: what runs the forward pass. ``"auto"`` (default): onnxruntime for a KDFNet on
             the CPU in float32 when the ``[onnx]`` extra is installed (the model is exported in
             memory at the first prediction, ~2 s; same fields, ~2x faster), else torch.
             ``"torch"`` or ``"onnxruntime"`` force one. :attr:`model` is the torch network
             either way; :attr:`network` is what runs.
-        **pose_kwargs: passed to :func:`pose_from_keypoints` (``weighted``, ``solver``, ...) and
-            the vote (``n_voters``, ``threshold``, ``refine``, ``cos_threshold``, ...).
+        **pose_kwargs: passed to :func:`pose_from_keypoints` (``weighted``, ``solver``,
+            ``onto_axis``, ...) and the vote (``n_voters``, ``threshold``, ``refine``,
+            ``cos_threshold``, ...). With the axis solver the keypoints are moved onto the
+            predicted mask's symmetry axis before the pose (``onto_axis=False`` turns that off).
     """
 
     def __init__(
@@ -461,7 +478,9 @@ class PoseEstimator:
             raise ValueError("image: the network found no object pixel (empty mask)")
         res = self.vote(pred, mask, index=index)
         pk = {k: v for k, v in self.pose_kwargs.items() if k in _POSE_ONLY}
-        pose = pose_from_keypoints(res, item["K"], self.keypoints_3d, solver=self.solver, **pk)
+        pose = pose_from_keypoints(
+            res, item["K"], self.keypoints_3d, solver=self.solver, mask=mask, **pk
+        )
         if "crop" in item:
             A = np.asarray(item["crop"], dtype=np.float64)
             kp = (pose.keypoints_2d - A[:, 2]) / np.diag(A[:, :2])
@@ -518,4 +537,12 @@ class PoseEstimator:
         return results
 
 
-_POSE_ONLY = ("weighted", "method", "ransac", "min_inlier_ratio", "min_voters", "min_inliers")
+_POSE_ONLY = (
+    "weighted",
+    "method",
+    "ransac",
+    "min_inlier_ratio",
+    "min_voters",
+    "min_inliers",
+    "onto_axis",
+)

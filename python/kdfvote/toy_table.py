@@ -144,11 +144,13 @@ def _proj_error(R, t, item, pts, kps3) -> float:
     return float(proj(Re, te, Rg, tg, item["K"], pts))
 
 
-def _pose_error(res, item, pts, kps3, weighted: bool) -> float:
+def _pose_error(res, item, pts, kps3, weighted: bool, mask) -> float:
     from .pipeline import pose_from_keypoints
 
     try:
-        pose = pose_from_keypoints(res, item["K"], kps3, weighted=weighted, solver="axis")
+        pose = pose_from_keypoints(
+            res, item["K"], kps3, weighted=weighted, solver="axis", mask=mask
+        )
     except ValueError:  # too few keypoints found: a miss
         return float("inf")
     return _proj_error(pose.R, pose.t, item, pts, kps3)
@@ -237,7 +239,7 @@ def toy_table(settings: ToySettings, *, progress: bool = True) -> dict[str, Any]
                 seed=s.vote_seed,
                 refine=distance_refine,
             )
-            errors["distance"][column].append(_pose_error(res, item, pts, kps3, weighted))
+            errors["distance"][column].append(_pose_error(res, item, pts, kps3, weighted, voters))
             for m, cos in (
                 ("direction", s.cos_threshold),
                 ("direction_tight", s.tight_cos_threshold),
@@ -251,7 +253,7 @@ def toy_table(settings: ToySettings, *, progress: bool = True) -> dict[str, Any]
                     seed=s.vote_seed,
                     refine=s.refine,
                 )
-                errors[m][column].append(_pose_error(res, item, pts, kps3, weighted))
+                errors[m][column].append(_pose_error(res, item, pts, kps3, weighted, voters))
     out: dict[str, Any] = {}
     at_px: dict[str, Any] = {}
     for p in THRESHOLDS:

@@ -22,10 +22,21 @@ import numpy as np
 
 from .._checks import _points3
 
-__all__ = ["axis_of", "canonical_roll", "is_collinear", "solve_axis_pose"]
+__all__ = [
+    "axis_of",
+    "canonical_roll",
+    "is_collinear",
+    "mask_axis",
+    "onto_mask_axis",
+    "solve_axis_pose",
+]
 
 #: Relative tolerance of collinearity: second singular value over the first of the centred points.
 COLLINEAR_RTOL = 1e-9
+
+#: A mask whose pixels spread at least this many times more along its principal line than across
+#: it has that line as its symmetry axis (:func:`mask_axis`); a rounder mask has none we trust.
+MIN_ELONGATION = 3.0
 
 
 def is_collinear(points: Any, rtol: float = COLLINEAR_RTOL) -> bool:
@@ -56,6 +67,56 @@ def axis_of(points: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     if np.dot(pts[-1] - pts[0], u) < 0:
         u = -u
     return p0, u, (pts - p0) @ u
+
+
+def mask_axis(mask: Any) -> tuple[np.ndarray, np.ndarray] | None:
+    """The image line of a rotationally symmetric object's axis, from its mask.
+
+    The plane through the camera centre and the object's axis is a mirror plane of the scene,
+    so the silhouette is mirror-symmetric about the projected axis, and for an elongated object
+    that is the principal line of the mask's pixels.
+
+    Args:
+        mask: (H, W) array, nonzero = object.
+
+    Returns:
+        ``(centre, direction)`` in pixels (x, y): the pixels' mean and the unit direction of
+        their principal line; None when the mask has fewer than 3 pixels or is not elongated
+        (spread along the line under :data:`MIN_ELONGATION` times that across it).
+    """
+    m = np.asarray(mask)
+    if m.ndim != 2:
+        raise ValueError(f"mask: expected shape (H, W), got {m.shape}")
+    ys, xs = np.nonzero(m)
+    if len(xs) < 3:
+        return None
+    pts = np.stack([xs, ys], axis=1).astype(np.float64)
+    centre = pts.mean(axis=0)
+    _, sv, vt = np.linalg.svd(pts - centre, full_matrices=False)
+    if sv[1] * MIN_ELONGATION > sv[0]:
+        return None
+    return centre, vt[0]
+
+
+def onto_mask_axis(keypoints: Any, mask: Any) -> np.ndarray:
+    """Keypoints (N, 2) moved onto the mask's symmetry axis (:func:`mask_axis`): each one's
+    position along the axis is kept, its offset across it dropped. Unchanged (a copy) when the
+    mask has no axis; NaN rows stay NaN.
+
+    Why: the distance fields of a symmetric silhouette are mirror-symmetric about that axis, so
+    for a keypoint on the axis the vote sees two equally supported mirror images either side of
+    it, and lands on one. On the shipped swab model they sit 3.4 px off the axis (median); moved
+    onto it, the paper's Table I accuracy at 1 px goes from 47 to 93 % (docs/pipeline.md).
+    """
+    k = np.array(keypoints, dtype=np.float64)
+    if k.ndim != 2 or k.shape[1] != 2:
+        raise ValueError(f"keypoints: expected shape (N, 2), got {k.shape}")
+    line = mask_axis(mask)
+    if line is None:
+        return k
+    centre, direction = line
+    along = (k - centre) @ direction
+    return centre + along[:, None] * direction
 
 
 def _reference_direction(u: np.ndarray) -> np.ndarray:
