@@ -217,7 +217,7 @@ def pose_from_keypoints(
     else:
         R, t, fitted = solve_pnp(
             kps3[used],
-            res.keypoints[used],
+            keypoints[used],
             K,
             method=method,
             ransac=ransac,

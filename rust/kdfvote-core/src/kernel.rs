@@ -109,20 +109,6 @@ fn count_range_pair_on(
     {
         if isa == Isa::Avx512 && std::arch::is_x86_feature_detected!("avx512f") {
             let end = checked_range(loose, &range);
-            if end - range.start <= PACKED_MAX {
-                // SAFETY: the CPU supports AVX-512F, checked just above.
-                return unsafe {
-                    x86::count_pair_packed_avx512(
-                        loose,
-                        tight,
-                        range.start,
-                        end,
-                        hyps,
-                        loose_out,
-                        tight_out,
-                    )
-                };
-            }
             // SAFETY: the CPU supports AVX-512F, checked just above.
             return unsafe {
                 x86::count_pair_avx512(loose, tight, range.start, end, hyps, loose_out, tight_out)
@@ -134,10 +120,11 @@ fn count_range_pair_on(
     count_range_on(isa, tight, range, hyps, tight_out);
 }
 
-/// Ranges up to this many voters are counted with both counts packed in one accumulator
-/// (tight in the low 16 bits, loose in the high 16), so each hypothesis needs one horizontal
-/// sum instead of two: for a preemptive block of 64 voters the sums were a third of the work.
-const PACKED_MAX: usize = 0xFFFF;
+/// Voters counted into one packed accumulator before it is summed (a multiple of [`LANES`]):
+/// both counts share it, tight in the low 16 bits and loose in the high 16, so a count must stay
+/// below 2^16. One horizontal sum per hypothesis instead of two: for a preemptive block of 64
+/// voters the sums were a third of the work.
+const PACKED_MAX: usize = 0xFFF0;
 
 /// The end of `range` rounded up to a whole SIMD step, after checking that the range is a
 /// block of whole steps (a range may end inside a step only where the rest is padding, which
@@ -219,7 +206,7 @@ fn count_portable(v: &KernelVoters, start: usize, end: usize, hyps: &[[f32; 2]],
 
 #[cfg(target_arch = "x86_64")]
 mod x86 {
-    use super::{groups, KernelVoters, GROUP, LANES};
+    use super::{groups, KernelVoters, GROUP, LANES, PACKED_MAX};
     use std::arch::x86_64::*;
 
     /// 16 f32 lanes; the inlier test is a mask compare and a masked increment.
@@ -263,7 +250,9 @@ mod x86 {
         }
     }
 
-    /// Loose and tight counts in one pass: d² once, compared with both layouts' bounds.
+    /// Loose and tight counts in one pass: d² once, compared with both layouts' bounds. Both
+    /// counts share one accumulator per hypothesis (tight in the low 16 bits, loose in the high
+    /// 16), summed and cleared every [`PACKED_MAX`] voters so neither can carry into the other.
     #[target_feature(enable = "avx512f")]
     pub(super) unsafe fn count_pair_avx512(
         loose: &KernelVoters,
@@ -274,109 +263,58 @@ mod x86 {
         loose_out: &mut [u32],
         tight_out: &mut [u32],
     ) {
-        let one = _mm512_set1_epi32(1);
-        let outs = loose_out.chunks_mut(GROUP).zip(tight_out.chunks_mut(GROUP));
-        for (g, (lo_o, ti_o)) in groups(hyps).zip(outs) {
-            let hx: [__m512; GROUP] = std::array::from_fn(|j| _mm512_set1_ps(g[j][0]));
-            let hy: [__m512; GROUP] = std::array::from_fn(|j| _mm512_set1_ps(g[j][1]));
-            let mut acc_l = [_mm512_setzero_si512(); GROUP];
-            let mut acc_t = [_mm512_setzero_si512(); GROUP];
-            let mut i = start;
-            while i < end {
-                // SAFETY: i + LANES <= end <= len; both layouts have the same (padded) length.
-                let (x, y, lo_l, hi_l, lo_t, hi_t) = unsafe {
-                    (
-                        _mm512_loadu_ps(loose.x.as_ptr().add(i)),
-                        _mm512_loadu_ps(loose.y.as_ptr().add(i)),
-                        _mm512_loadu_ps(loose.lo2.as_ptr().add(i)),
-                        _mm512_loadu_ps(loose.hi2.as_ptr().add(i)),
-                        _mm512_loadu_ps(tight.lo2.as_ptr().add(i)),
-                        _mm512_loadu_ps(tight.hi2.as_ptr().add(i)),
-                    )
-                };
-                for j in 0..GROUP {
-                    let dx = _mm512_sub_ps(hx[j], x);
-                    let dy = _mm512_sub_ps(hy[j], y);
-                    let d2 = _mm512_fmadd_ps(dy, dy, _mm512_mul_ps(dx, dx));
-                    let in_l = _mm512_mask_cmp_ps_mask::<_CMP_LT_OQ>(
-                        _mm512_cmp_ps_mask::<_CMP_GT_OQ>(d2, lo_l),
-                        d2,
-                        hi_l,
-                    );
-                    let in_t = _mm512_mask_cmp_ps_mask::<_CMP_LT_OQ>(
-                        _mm512_cmp_ps_mask::<_CMP_GT_OQ>(d2, lo_t),
-                        d2,
-                        hi_t,
-                    );
-                    acc_l[j] = _mm512_mask_add_epi32(acc_l[j], in_l, acc_l[j], one);
-                    acc_t[j] = _mm512_mask_add_epi32(acc_t[j], in_t, acc_t[j], one);
-                }
-                i += LANES;
-            }
-            for j in 0..lo_o.len() {
-                lo_o[j] = _mm512_reduce_add_epi32(acc_l[j]) as u32;
-                ti_o[j] = _mm512_reduce_add_epi32(acc_t[j]) as u32;
-            }
-        }
-    }
-
-    /// [`count_pair_avx512`] with both counts in one accumulator per hypothesis: tight in the
-    /// low 16 bits, loose in the high 16. Exact while a range has at most 0xFFFF voters, so
-    /// that neither count can carry into the other.
-    #[target_feature(enable = "avx512f")]
-    pub(super) unsafe fn count_pair_packed_avx512(
-        loose: &KernelVoters,
-        tight: &KernelVoters,
-        start: usize,
-        end: usize,
-        hyps: &[[f32; 2]],
-        loose_out: &mut [u32],
-        tight_out: &mut [u32],
-    ) {
-        debug_assert!(end - start <= 0xFFFF);
         let (one_t, one_l) = (_mm512_set1_epi32(1), _mm512_set1_epi32(1 << 16));
         let outs = loose_out.chunks_mut(GROUP).zip(tight_out.chunks_mut(GROUP));
         for (g, (lo_o, ti_o)) in groups(hyps).zip(outs) {
             let hx: [__m512; GROUP] = std::array::from_fn(|j| _mm512_set1_ps(g[j][0]));
             let hy: [__m512; GROUP] = std::array::from_fn(|j| _mm512_set1_ps(g[j][1]));
-            let mut acc = [_mm512_setzero_si512(); GROUP];
-            let mut i = start;
-            while i < end {
-                // SAFETY: i + LANES <= end <= len; both layouts have the same (padded) length.
-                let (x, y, lo_l, hi_l, lo_t, hi_t) = unsafe {
-                    (
-                        _mm512_loadu_ps(loose.x.as_ptr().add(i)),
-                        _mm512_loadu_ps(loose.y.as_ptr().add(i)),
-                        _mm512_loadu_ps(loose.lo2.as_ptr().add(i)),
-                        _mm512_loadu_ps(loose.hi2.as_ptr().add(i)),
-                        _mm512_loadu_ps(tight.lo2.as_ptr().add(i)),
-                        _mm512_loadu_ps(tight.hi2.as_ptr().add(i)),
-                    )
-                };
-                for j in 0..GROUP {
-                    let dx = _mm512_sub_ps(hx[j], x);
-                    let dy = _mm512_sub_ps(hy[j], y);
-                    let d2 = _mm512_fmadd_ps(dy, dy, _mm512_mul_ps(dx, dx));
-                    let in_l = _mm512_mask_cmp_ps_mask::<_CMP_LT_OQ>(
-                        _mm512_cmp_ps_mask::<_CMP_GT_OQ>(d2, lo_l),
-                        d2,
-                        hi_l,
-                    );
-                    let in_t = _mm512_mask_cmp_ps_mask::<_CMP_LT_OQ>(
-                        _mm512_cmp_ps_mask::<_CMP_GT_OQ>(d2, lo_t),
-                        d2,
-                        hi_t,
-                    );
-                    acc[j] = _mm512_mask_add_epi32(acc[j], in_l, acc[j], one_l);
-                    acc[j] = _mm512_mask_add_epi32(acc[j], in_t, acc[j], one_t);
+            let (mut lo_sum, mut ti_sum) = ([0u32; GROUP], [0u32; GROUP]);
+            let mut part = start;
+            while part < end {
+                let part_end = (part + PACKED_MAX).min(end);
+                let mut acc = [_mm512_setzero_si512(); GROUP];
+                let mut i = part;
+                while i < part_end {
+                    // SAFETY: i + LANES <= end <= len; both layouts have the same (padded)
+                    // length.
+                    let (x, y, lo_l, hi_l, lo_t, hi_t) = unsafe {
+                        (
+                            _mm512_loadu_ps(loose.x.as_ptr().add(i)),
+                            _mm512_loadu_ps(loose.y.as_ptr().add(i)),
+                            _mm512_loadu_ps(loose.lo2.as_ptr().add(i)),
+                            _mm512_loadu_ps(loose.hi2.as_ptr().add(i)),
+                            _mm512_loadu_ps(tight.lo2.as_ptr().add(i)),
+                            _mm512_loadu_ps(tight.hi2.as_ptr().add(i)),
+                        )
+                    };
+                    for j in 0..GROUP {
+                        let dx = _mm512_sub_ps(hx[j], x);
+                        let dy = _mm512_sub_ps(hy[j], y);
+                        let d2 = _mm512_fmadd_ps(dy, dy, _mm512_mul_ps(dx, dx));
+                        let in_l = _mm512_mask_cmp_ps_mask::<_CMP_LT_OQ>(
+                            _mm512_cmp_ps_mask::<_CMP_GT_OQ>(d2, lo_l),
+                            d2,
+                            hi_l,
+                        );
+                        let in_t = _mm512_mask_cmp_ps_mask::<_CMP_LT_OQ>(
+                            _mm512_cmp_ps_mask::<_CMP_GT_OQ>(d2, lo_t),
+                            d2,
+                            hi_t,
+                        );
+                        acc[j] = _mm512_mask_add_epi32(acc[j], in_l, acc[j], one_l);
+                        acc[j] = _mm512_mask_add_epi32(acc[j], in_t, acc[j], one_t);
+                    }
+                    i += LANES;
                 }
-                i += LANES;
+                for j in 0..GROUP {
+                    let both = _mm512_reduce_add_epi32(acc[j]) as u32;
+                    lo_sum[j] += both >> 16;
+                    ti_sum[j] += both & 0xFFFF;
+                }
+                part = part_end;
             }
-            for j in 0..lo_o.len() {
-                let both = _mm512_reduce_add_epi32(acc[j]) as u32;
-                lo_o[j] = both >> 16;
-                ti_o[j] = both & 0xFFFF;
-            }
+            lo_o.copy_from_slice(&lo_sum[..lo_o.len()]);
+            ti_o.copy_from_slice(&ti_sum[..ti_o.len()]);
         }
     }
 
@@ -523,7 +461,7 @@ mod tests {
     }
 
     #[test]
-    fn packed_counts_hold_up_to_their_limit_and_longer_ranges_are_unpacked() {
+    fn packed_counts_hold_up_to_their_limit_and_past_it() {
         // Every voter supports every (finite) hypothesis in `all`; none does in `none`.
         let layout = |n: usize, lo: f32, hi: f32| {
             let mut v = KernelVoters {
@@ -536,7 +474,12 @@ mod tests {
             v
         };
         let hyps = [[1.5f32, 2.5], [-3.0, 40.0], [7.0, 7.0]];
-        for n in [PACKED_MAX - 15, PACKED_MAX, PACKED_MAX + 1, PACKED_MAX + 40] {
+        for n in [
+            PACKED_MAX - 15,
+            PACKED_MAX,
+            PACKED_MAX + 1,
+            3 * PACKED_MAX + 40,
+        ] {
             let all = layout(n, -1.0, f32::INFINITY);
             let none = layout(n, f32::INFINITY, f32::NEG_INFINITY);
             for isa in [Isa::Avx512, Isa::Portable] {
