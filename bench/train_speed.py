@@ -3,7 +3,7 @@
 For each input size it times, in this process and on the same batch:
 
 - ``kdfnet``: one full training step of ``kdfvote.model.KDFNet`` (forward, distance-limited
-  soft-L1 + mask BCE, backward, AdamW step), the step ``kdfvote.train.train`` runs;
+  soft-L1 + mask BCE, backward, AdamW step), the step ``kdfvote.training.train`` runs;
 - ``classifier``: the same step for a plain torchvision ResNet classifier of the same backbone
   (cross-entropy on 1000 classes), the baseline: the ratio shows what the decoder costs;
 - ``data``: ``KDFTrainingSet`` items/s in one process (toy render + random crop + photometric
@@ -39,7 +39,7 @@ import kdfvote
 from kdfvote import kdf, losses
 from kdfvote._io import atomic_write
 from kdfvote.model import KDFNet
-from kdfvote.train import KDFTrainingSet
+from kdfvote.training import KDFTrainingSet
 
 RESULTS = Path(__file__).resolve().parent / "results"
 
@@ -98,7 +98,7 @@ def main(argv=None) -> int:
         items = [ds[i] for i in range(args.batch_size)]
         data_per_s = args.batch_size / (time.perf_counter() - t0)
         x = torch.stack([it["image"] for it in items]).to(device)
-        x = x.contiguous(memory_format=torch.channels_last)  # as kdfvote.train does
+        x = x.contiguous(memory_format=torch.channels_last)  # as kdfvote.training does
         target = torch.stack([it["kdf"] for it in items]).to(device)
         mask = torch.stack([it["mask"] for it in items]).to(device)
         labels = torch.zeros(args.batch_size, dtype=torch.long, device=device)

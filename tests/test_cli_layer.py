@@ -270,15 +270,13 @@ def test_public_names_kept():
         cli.positive_int("0")
 
 
-def test_train_module_reexports_the_training_package():
-    require("torch")
-    import kdfvote.cli.train as cli_train
-    import kdfvote.train as T
-    import kdfvote.training as training
+def test_the_train_command_is_its_own_module():
+    """``python -m kdfvote.cli.train`` / ``torchrun -m kdfvote.cli.train``: no ``kdfvote.train``
+    alias is left (issue 19: no re-export-only modules)."""
+    import importlib.util
 
-    for name in ("train", "TrainConfig", "KDFTrainingSet", "RunSummary", "lr_factor"):
-        assert getattr(T, name) is getattr(training, name)
+    import kdfvote.cli.train as cli_train
+
+    assert importlib.util.find_spec("kdfvote.train") is None
     for name in ("add_arguments", "config_from_args", "run", "main"):
-        assert getattr(T, name) is getattr(cli_train, name)
-    assert T.CHECKPOINT_NAME == "checkpoint.pt"
-    assert set(T.__all__) <= set(dir(T)) | {"add_arguments", "config_from_args", "run"}
+        assert callable(getattr(cli_train, name)), name

@@ -8,7 +8,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from kdfvote import _core, reference, sampling
+from kdfvote import _core
+from kdfvote.voting import reference, sampling
 
 coord = st.floats(-2000, 2000, allow_nan=False, width=64)
 radius = st.floats(0, 3000, allow_nan=False, width=64)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from kdfvote.data.scenes import disc
-from kdfvote.direction import direction_field, direction_vote
+from kdfvote.voting.direction import direction_field, direction_vote
 
 
 class TestDirectionField:

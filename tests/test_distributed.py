@@ -23,7 +23,7 @@ torch = require("torch")
 require("torchvision")
 require("tqdm")
 
-import kdfvote.train as T  # noqa: E402
+import kdfvote.training as T  # noqa: E402
 import kdfvote.training.loop as L  # noqa: E402
 from kdfvote.training.dataset import EpochBatches  # noqa: E402
 
@@ -58,7 +58,7 @@ SCRIPT = (
     + """
 import json, os, sys
 import torch
-import kdfvote.train as T
+import kdfvote.training as T
 import kdfvote.training.loop as L
 
 cfg = T.TrainConfig(**json.loads(sys.argv[1]))

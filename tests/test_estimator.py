@@ -12,10 +12,10 @@ torch = require("torch")
 require("cv2")
 
 from kdfvote.data.toy import SwabDataset  # noqa: E402
-from kdfvote.direction import direction_field  # noqa: E402
 from kdfvote.kdf import field  # noqa: E402
 from kdfvote.model import KDFNet, Prediction  # noqa: E402
 from kdfvote.pipeline import PoseEstimator  # noqa: E402
+from kdfvote.voting.direction import direction_field  # noqa: E402
 
 
 def _fake_network(item, *, field_kind="distance", garbage=0.0, max_distance=64.0, crop="window"):

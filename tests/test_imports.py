@@ -13,8 +13,15 @@ normal way to re-export them).
 from __future__ import annotations
 
 import ast
+import importlib
+import os
+import subprocess
+import sys
 import textwrap
+import types
 from pathlib import Path
+
+import kdfvote
 
 PACKAGE = Path(__file__).resolve().parents[1] / "python" / "kdfvote"
 
@@ -112,6 +119,102 @@ def test_backends_never_import_the_dispatcher():
     dispatcher = {"kdfvote.voting", "kdfvote.voting.dispatch"}
     for name in ("native", "reference", "torch_backend", "sampling", "direction", "_inputs"):
         assert not graph[f"kdfvote.voting.{name}"] & dispatcher, name
+
+
+def _reexport_only(path: Path) -> bool:
+    """True when a module's body is only a docstring, imports, ``__all__`` and a module
+    ``__getattr__`` / ``__main__`` hook: a shim that forwards names defined elsewhere."""
+    tree = ast.parse(path.read_text(encoding="utf-8"))
+    for node in tree.body:
+        if isinstance(node, (ast.Import, ast.ImportFrom)):
+            continue
+        if isinstance(node, ast.Expr) and isinstance(node.value, ast.Constant):
+            continue  # the docstring
+        if isinstance(node, (ast.Assign, ast.AnnAssign)):
+            targets = node.targets if isinstance(node, ast.Assign) else [node.target]
+            if all(isinstance(t, ast.Name) and t.id in ("__all__", "_CLI_NAMES") for t in targets):
+                continue
+        if isinstance(node, ast.FunctionDef) and node.name in ("__getattr__", "__dir__"):
+            continue
+        if isinstance(node, ast.If):  # if TYPE_CHECKING: / if __name__ == "__main__":
+            test = ast.unparse(node.test)
+            if test in ("TYPE_CHECKING", "__name__ == '__main__'"):
+                continue
+        return False
+    return True
+
+
+def test_no_module_only_re_exports():
+    """Issue 19: no module outside an ``__init__.py`` only forwards names from another (the old
+    ``kdfvote.reference``, ``sampling``, ``direction``, ``axial``, ``train``)."""
+    shims = [
+        name
+        for name, path in _modules(PACKAGE).items()
+        if path.suffix == ".py" and path.name != "__init__.py" and path.name != "__main__.py"
+        if _reexport_only(path)
+    ]
+    assert shims == []
+    for gone in ("reference", "sampling", "direction", "axial", "train"):
+        assert not (PACKAGE / f"{gone}.py").exists(), gone
+
+
+def test_the_shim_detector_sees_a_shim(tmp_path):
+    shim = tmp_path / "shim.py"
+    shim.write_text('"""Doc."""\nfrom .x import a, b\n\n__all__ = ["a", "b"]\n', encoding="utf-8")
+    real = tmp_path / "real.py"
+    real.write_text("from .x import a\n\n\ndef f():\n    return a\n", encoding="utf-8")
+    assert _reexport_only(shim) and not _reexport_only(real)
+
+
+def test_top_level_exports_what_users_call():
+    """``__all__`` is the user's API, typed, not a list of modules; the pipeline's names load
+    on first use."""
+    assert set(kdfvote.__all__) == {
+        "Pose",
+        "PoseEstimator",
+        "VoteResult",
+        "__version__",
+        "pose_from_fields",
+        "vote",
+    }
+    for name in kdfvote.__all__:
+        assert not isinstance(getattr(kdfvote, name), types.ModuleType), name
+    import kdfvote.pipeline as pipeline
+
+    assert kdfvote.Pose is pipeline.Pose and kdfvote.PoseEstimator is pipeline.PoseEstimator
+    assert kdfvote.pose_from_fields is pipeline.pose_from_fields
+    assert kdfvote.vote is kdfvote.voting.vote and kdfvote.VoteResult is kdfvote.voting.VoteResult
+    assert "PoseEstimator" in dir(kdfvote) and "geometry" in dir(kdfvote)
+    geometry = importlib.import_module("kdfvote.geometry")  # subpackages stay importable
+    assert kdfvote.geometry is geometry
+
+
+def test_import_kdfvote_stays_light():
+    """``from kdfvote import vote, PoseEstimator, Pose, pose_from_fields`` works, and a bare
+    ``import kdfvote`` (or the vote) imports neither torch nor OpenCV."""
+    code = textwrap.dedent(
+        """
+        import sys
+        import kdfvote
+        heavy = sorted(m for m in sys.modules if m.split(".")[0] in ("torch", "cv2", "scipy"))
+        assert heavy == [], heavy
+        assert "kdfvote.pipeline" not in sys.modules
+        from kdfvote import vote, PoseEstimator, Pose, pose_from_fields, VoteResult
+        assert PoseEstimator.__module__ == "kdfvote.pipeline"
+        try:
+            kdfvote.no_such_name
+        except AttributeError as e:
+            assert "no_such_name" in str(e)
+        else:
+            raise AssertionError("no AttributeError")
+        print("ok")
+        """
+    )
+    env = dict(os.environ, PYTHONPATH=str(PACKAGE.parent))
+    r = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300
+    )
+    assert r.returncode == 0 and r.stdout.strip() == "ok", r.stderr[-2000:]
 
 
 def _write(root: Path, files: dict[str, str]) -> Path:

@@ -1,4 +1,4 @@
-"""kdfvote.train: the training set, the schedule, the loop, checkpoints and exact resume, the CLI
+"""kdfvote.training: the training set, the schedule, the loop, checkpoints and exact resume, the CLI
 hooks, and the Rust vote inside forked DataLoader workers."""
 
 from __future__ import annotations
@@ -20,7 +20,8 @@ require("torchvision")
 require("cv2")
 require("tqdm")
 
-import kdfvote.train as T  # noqa: E402
+import kdfvote.cli.train as C  # noqa: E402
+import kdfvote.training as T  # noqa: E402
 import kdfvote.training.loop as L  # noqa: E402
 from kdfvote import kdf  # noqa: E402
 from kdfvote.model import KDFNet  # noqa: E402
@@ -195,7 +196,7 @@ def test_bop_synthetic_source(tmp_path):
 class TestCli:
     def test_arguments_to_config(self):
         p = argparse.ArgumentParser()
-        T.add_arguments(p)
+        C.add_arguments(p)
         args = p.parse_args(
             [
                 "--dataset",
@@ -211,7 +212,7 @@ class TestCli:
                 "3e-4",
             ]
         )
-        cfg = T.config_from_args(args)
+        cfg = C.config_from_args(args)
         assert cfg.max_steps == 5 and cfg.max_distance is None and cfg.augment is False
         assert cfg.symmetry_perms == [[1, 0]] and cfg.lr == 3e-4
         assert cfg.batch_size == T.TrainConfig().batch_size
@@ -219,8 +220,8 @@ class TestCli:
     def test_resume_takes_the_checkpoint_config(self, run4):
         s = run4
         p = argparse.ArgumentParser()
-        T.add_arguments(p)
-        cfg = T.config_from_args(p.parse_args(["--resume", s.checkpoint, "--steps", "9"]))
+        C.add_arguments(p)
+        cfg = C.config_from_args(p.parse_args(["--resume", s.checkpoint, "--steps", "9"]))
         assert cfg.lr == 7e-4 and cfg.input_size == 64 and cfg.max_steps == 9
         assert cfg.progress is True and cfg.device == "auto"  # machine settings not inherited
         assert cfg.resume == s.checkpoint

@@ -1,5 +1,5 @@
 """The vote's scoring paths: the f32 kernel's exact winner on exact and noisy fields, and the
-preemptive strategy, each held to ``kdfvote.reference``."""
+preemptive strategy, each held to ``kdfvote.voting.reference``."""
 
 from __future__ import annotations
 
@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 import kdfvote
-from kdfvote import reference
 from kdfvote.data.scenes import blob, corrupt, disc, exact_field, stick
+from kdfvote.voting import reference
 
 from conftest import require
 

@@ -100,7 +100,7 @@ class TestWheel:
         )
         assert shutil.which("cargo", path=env["PATH"]) is None
         code = (
-            "import numpy as np, kdfvote, kdfvote.reference as ref\n"
+            "import numpy as np, kdfvote, kdfvote.voting.reference as ref\n"
             "ys, xs = np.mgrid[0:40, 0:50]\n"
             "kdf = np.hypot(xs - 17.5, ys - 22.25)[None].astype(np.float32)\n"
             "r = kdfvote.vote(kdf, np.ones((40, 50), bool))\n"

@@ -98,10 +98,10 @@ def weights_digest(state_dict: dict[str, Any]) -> str:
 
 
 def _versions() -> dict[str, str]:
-    import kdfvote
+    from . import _core  # not the package: it imports the pipeline, which imports this module
 
     out = {
-        "kdfvote": str(kdfvote.__version__),
+        "kdfvote": str(_core.__version__),
         "torch": str(torch.__version__),
         "numpy": str(np.__version__),
         "python": platform.python_version(),
@@ -181,11 +181,7 @@ def save_checkpoint(
         "format_version": FORMAT_VERSION,
         "model": weights,
         "weights_sha256": weights_digest(weights),
-        "model_args": {
-            "num_keypoints": net.num_keypoints,
-            "backbone": net.backbone_name,
-            "field": getattr(net, "field", "distance"),
-        },
+        "model_args": net.model_args,
         "r": float(net.r),
         "input_size": None if input_size is None else [int(s) for s in input_size],
         "object": {

@@ -146,7 +146,7 @@ def distance_limited_kdf_loss(
     Args:
         pred: (N, K, H, W) predicted t.
         target_distance_or_t: (N, K, H, W) ground truth: t (``target_space="t"``, the default, what
-            :class:`kdfvote.train.KDFTrainingSet` yields) or distances in pixels
+            :class:`kdfvote.training.KDFTrainingSet` yields) or distances in pixels
             (``target_space="distance"``).
         e: the soft-L1 threshold in units of t.
         max_distance: pixels; an element counts when its true distance D < max_distance.

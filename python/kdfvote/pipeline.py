@@ -50,7 +50,8 @@ class Pose:
         used: (K,) bool, the keypoints the final PnP fit used (finite, enough vote support,
             a RANSAC inlier, a finite covariance when weighted).
         solver: "pnp" (:func:`kdfvote.geometry.solve_pnp`) or "axis"
-            (:func:`kdfvote.axial.solve_axis_pose`: collinear keypoints, the roll canonical).
+            (:func:`kdfvote.geometry.axial.solve_axis_pose`: collinear keypoints, the roll
+            canonical).
         score: the vote's support of the pose: the mean over the used keypoints of their winning
             hypotheses' inlier counts over their voters (in [0, 1]; the BOP CSV's score).
     """
@@ -134,8 +135,9 @@ def pose_from_fields(
         min_inlier_ratio: keypoints with less vote support are left out of PnP.
         min_voters, min_inliers: keypoints with fewer voters, or whose winning hypothesis has
             fewer inliers, are left out of PnP (:func:`supported_keypoints`).
-        solver: None chooses from ``keypoints_3d``: "axis" (:func:`kdfvote.axial.solve_axis_pose`)
-            when they are collinear, else "pnp"; or force one.
+        solver: None chooses from ``keypoints_3d``: "axis"
+            (:func:`kdfvote.geometry.axial.solve_axis_pose`) when they are collinear, else "pnp";
+            or force one.
         onto_axis: with the axis solver, move the keypoints onto ``mask``'s symmetry axis first
             (:func:`pose_from_keypoints`).
         **vote_kwargs: passed to :func:`kdfvote.vote`.
@@ -188,8 +190,8 @@ def pose_from_keypoints(
 
     ``mask`` (H, W), the voters' mask in the keypoints' pixels: with the axis solver and
     ``onto_axis`` (default), the keypoints are first moved onto the mask's symmetry axis
-    (:func:`kdfvote.axial.onto_mask_axis`, when the mask is elongated), and ``Pose.keypoints_2d``
-    holds them as the fit used them."""
+    (:func:`kdfvote.geometry.axial.onto_mask_axis`, when the mask is elongated), and
+    ``Pose.keypoints_2d`` holds them as the fit used them."""
     kps3 = np.asarray(keypoints_3d, dtype=np.float64)
     solver = solver_for(kps3) if solver is None else solver
     if solver not in ("pnp", "axis"):
@@ -241,7 +243,7 @@ class PoseEstimator:
     - a distance network votes with the ``max_distance`` it was trained with (the
       distance-limited loss leaves distances beyond it meaningless, so those pixels must not
       vote) and decodes with its ``r``; a direction network votes with
-      :func:`kdfvote.direction.direction_vote`;
+      :func:`kdfvote.voting.direction.direction_vote`;
     - the voters are the pixels of the *predicted* mask (as the paper does);
     - a network trained on object crops (``crop="object"``) sees the image cropped around ``roi``
       and resized to its input size; one trained on native-scale windows (``crop="window"``)

@@ -1,5 +1,6 @@
 """``kdfvote train``: the options (one per :class:`kdfvote.training.TrainConfig` field), the
-config they give, the run; also ``python -m kdfvote.train`` and ``torchrun ... -m kdfvote.train``.
+config they give, the run; also ``python -m kdfvote.cli.train`` and
+``torchrun ... -m kdfvote.cli.train``.
 
 Every option defaults to None ("not given"): unset options take the :class:`TrainConfig` default,
 or with ``--resume`` the checkpoint's. The summary of the run is printed as JSON (rank 0 only).
@@ -198,7 +199,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m kdfvote.train ...`` (the same as ``kdfvote train ...``, with argparse's own
+    """``python -m kdfvote.cli.train ...`` (the same as ``kdfvote train ...``, with argparse's own
     error messages; under torchrun every rank runs it)."""
     parser = argparse.ArgumentParser(prog="kdfvote train", description="Train a KDF network.")
     add_arguments(parser)

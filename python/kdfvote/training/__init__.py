@@ -8,20 +8,18 @@
 - :mod:`~kdfvote.training.distributed`: DistributedDataParallel helpers.
 - :mod:`~kdfvote.training.run_dir`: the run's folder.
 
-``kdfvote train`` (:mod:`kdfvote.cli.train`) is the command; ``kdfvote.train`` re-exports the
-public names of this package.
+``kdfvote train`` (:mod:`kdfvote.cli.train`) is the command.
 
-Under ``torchrun --nproc_per_node N -m kdfvote.train ...`` (or ``torchrun ... -m kdfvote.cli
-train``) the loop runs on N processes with ``DistributedDataParallel`` (NCCL on CUDA, each rank on
-``cuda:LOCAL_RANK``; gloo on the CPU). ``batch_size`` stays the global batch: each step's batch is
-the single-process one, split into N contiguous equal slices by rank, and BatchNorm statistics are
-synchronised over the ranks (``torch.nn.SyncBatchNorm`` on CUDA, an all-reduce of the channel
-sums on the CPU), so a step on N ranks is a step on the concatenated batch; a run can therefore
-resume with another world size. Losses normalised by a count (the distance-limited KDF loss:
-elements within max_distance; the direction loss: object pixels) are rescaled by the rank's share
-of the batch's count, so they too are the whole batch's. Rank 0 alone logs, shows progress and
-checkpoints; every ``metrics.jsonl`` row has ``world_size`` and an ``images_per_s`` that counts
-all ranks.
+Under ``torchrun --nproc_per_node N -m kdfvote.cli.train ...`` the loop runs on N processes with
+``DistributedDataParallel`` (NCCL on CUDA, each rank on ``cuda:LOCAL_RANK``; gloo on the CPU).
+``batch_size`` stays the global batch: each step's batch is the single-process one, split into N
+contiguous equal slices by rank, and BatchNorm statistics are synchronised over the ranks
+(``torch.nn.SyncBatchNorm`` on CUDA, an all-reduce of the channel sums on the CPU), so a step on N
+ranks is a step on the concatenated batch; a run can therefore resume with another world size.
+Losses normalised by a count (the distance-limited KDF loss: elements within max_distance; the
+direction loss: object pixels) are rescaled by the rank's share of the batch's count, so they too
+are the whole batch's. Rank 0 alone logs, shows progress and checkpoints; every ``metrics.jsonl``
+row has ``world_size`` and an ``images_per_s`` that counts all ranks.
 
 Reproducibility: ``torch.manual_seed(seed)`` before the model is built; epoch e's order is a
 permutation drawn from ``SeedSequence(seed, spawn_key=(0, e))``; sample i of epoch e is augmented

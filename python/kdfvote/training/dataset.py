@@ -134,7 +134,7 @@ class KDFTrainingSet(Dataset):
             )
         kp = np.asarray(item["keypoints_2d"], dtype=np.float64)
         if self.field == "direction":
-            from ..direction import direction_field
+            from ..voting.direction import direction_field
 
             target = direction_field(kp, h, w).reshape(2 * len(kp), h, w)
         else:

@@ -2,7 +2,7 @@
 
 Same rules, same sampling (:mod:`kdfvote.voting.sampling`) and same order of operations as the
 core, written for clarity rather than speed. ``hypotheses`` and ``score`` have the signatures of
-their ``kdfvote._core`` twins. Public as :mod:`kdfvote.reference` too.
+their ``kdfvote._core`` twins.
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 //! Counter-based random numbers (SplitMix64 finaliser), so that every draw is a pure function of
 //! (seed, task, purpose, counter): the vote's sampling is the same whatever the thread count, and
-//! `kdfvote.sampling` reproduces it exactly in NumPy.
+//! `kdfvote.voting.sampling` reproduces it exactly in NumPy.
 
 const GAMMA: u64 = 0x9E37_79B9_7F4A_7C15;
 

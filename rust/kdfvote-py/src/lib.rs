@@ -30,7 +30,7 @@ fn points_from(arr: &PyArrayLike2<'_, f64, AllowTypeChange>, arg: &str) -> PyRes
 }
 
 /// Three hypotheses per triplet: (P, 2) points, (P,) radii, (N, 3) triplets -> (3N, 2).
-/// Like `kdfvote.reference.hypotheses`, any array-like of numbers is accepted.
+/// Like `kdfvote.voting.reference.hypotheses`, any array-like of numbers is accepted.
 #[pyfunction]
 fn hypotheses<'py>(
     py: Python<'py>,
