@@ -233,7 +233,7 @@ def target_direction(examples: int):
 
 
 def target_metrics(examples: int):
-    from kdfvote import metrics
+    from kdfvote.evaluation import metrics
 
     names = (
         "R_est",

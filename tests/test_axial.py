@@ -178,7 +178,7 @@ class TestToyChain:
         require("cv2")
         from kdfvote.data.toy import SwabDataset
         from kdfvote.kdf import field
-        from kdfvote.metrics import proj
+        from kdfvote.evaluation.metrics import proj
         from kdfvote.pipeline import pose_from_fields
 
         ds = SwabDataset(3, seed=4242)
@@ -206,7 +206,7 @@ class TestSymmetricMetrics:
     def test_continuous_symmetry_hides_the_roll(self):
         require("cv2")
         from kdfvote.data.toy import swab_mesh
-        from kdfvote.metrics import adi, get_symmetry_transformations, proj, proj_sym
+        from kdfvote.evaluation.metrics import adi, get_symmetry_transformations, proj, proj_sym
 
         pts = swab_mesh().vertices
         info = {

@@ -130,7 +130,7 @@ def _lmo_image(root, k=0):
 
 
 def test_predict_roi_and_csv(lmo_checkpoint, tmp_path, capsys):
-    from kdfvote.evaluate import check_bop_csv, read_bop_csv
+    from kdfvote.evaluation.bop_files import check_bop_csv, read_bop_csv
 
     root = require_data("lmo")
     img = _lmo_image(root)
@@ -219,7 +219,7 @@ def test_predict_detections(lmo_checkpoint, tmp_path):
 
 
 def test_eval_model_fields_with_detections_and_workers(lmo_checkpoint, tmp_path):
-    from kdfvote.evaluate import check_bop_csv
+    from kdfvote.evaluation.bop_files import check_bop_csv
 
     root = require_data("lmo")
     ims = [int(_lmo_image(root, k).stem) for k in range(2)]

@@ -12,7 +12,7 @@ from conftest import require
 require("cv2")
 require("trimesh")
 
-from kdfvote import metrics  # noqa: E402
+from kdfvote.evaluation import metrics  # noqa: E402
 from kdfvote.demo import make_scene, run_demo  # noqa: E402
 from kdfvote.pipeline import PoseEstimator, pose_from_fields  # noqa: E402
 

@@ -1,5 +1,6 @@
-"""kdfvote.evaluate on the real LM-O sample: stand-in estimators of known quality, ground-truth
-fields through the whole chain, BOP results CSV by bop_toolkit's rules, detections, sharding."""
+"""kdfvote.evaluation.run on the real LM-O sample: stand-in estimators of known quality,
+ground-truth fields through the whole chain, BOP results CSV by bop_toolkit's rules, detections,
+sharding."""
 
 from __future__ import annotations
 
@@ -19,18 +20,17 @@ require("trimesh")
 require("tqdm")
 
 from kdfvote.data.bop import BOPDataset  # noqa: E402
-from kdfvote.evaluate import (  # noqa: E402
+from kdfvote.evaluation.bop_files import (  # noqa: E402
     BOP_CSV_HEADER,
     check_bop_csv,
-    evaluate,
     load_detections,
     merge_bop_csv,
     read_bop_csv,
-    summarize,
     write_bop_csv,
 )
+from kdfvote.evaluation.report import build_report  # noqa: E402
+from kdfvote.evaluation.run import evaluate, summarize  # noqa: E402
 from kdfvote.pipeline import Pose  # noqa: E402
-from kdfvote.report import build_report  # noqa: E402
 
 
 class _Oracle:

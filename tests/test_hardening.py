@@ -174,7 +174,7 @@ class TestTrainingNeverDestroysARun:
         assert main(["eval", "x.pt", "--bop", "nowhere", "--limit", "-1"]) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and "--limit" in err[0]
-        from kdfvote.evaluate import evaluate
+        from kdfvote.evaluation.run import evaluate
 
         with pytest.raises(ValueError, match="limit"):
             evaluate({}, [], limit=0, progress=False)
@@ -219,13 +219,13 @@ class TestBoundedWork:
 
     @pytest.mark.parametrize("step", [1e-9, float("inf"), float("nan"), 0.0, -1.0, True, "0.1"])
     def test_max_sym_disc_step_is_validated(self, step):
-        from kdfvote.metrics import get_symmetry_transformations
+        from kdfvote.evaluation.metrics import get_symmetry_transformations
 
         with pytest.raises(ValueError, match="max_sym_disc_step"):
             get_symmetry_transformations(self.INFO, step)
 
     def test_large_steps_give_one_rotation(self):
-        from kdfvote.metrics import MAX_SYM_STEPS, get_symmetry_transformations
+        from kdfvote.evaluation.metrics import MAX_SYM_STEPS, get_symmetry_transformations
 
         assert len(get_symmetry_transformations(self.INFO, 10.0)) == 1
         assert len(get_symmetry_transformations(self.INFO, 0.01)) == 315  # bop_toolkit's count
@@ -241,7 +241,7 @@ class TestBoundedWork:
         ],
     )
     def test_malformed_symmetries(self, info, where):
-        from kdfvote.metrics import get_symmetry_transformations
+        from kdfvote.evaluation.metrics import get_symmetry_transformations
 
         with pytest.raises(ValueError, match=where):
             get_symmetry_transformations(info, 0.01)
@@ -577,7 +577,7 @@ class TestErrorsNameTheArgument:
             reference.hypotheses(np.zeros((3, 2)), np.ones(3), [[2**70, 0, 1]])
 
     def test_other_scalars_name_themselves(self):
-        from kdfvote.metrics import accuracy_curve
+        from kdfvote.evaluation.metrics import accuracy_curve
 
         with pytest.raises(TypeError, match="cos_threshold"):
             direction_vote(np.ones((1, 2, 4, 4), np.float32), np.ones((4, 4)), cos_threshold="a")
@@ -646,7 +646,7 @@ class TestErrorsNameTheArgument:
             solve_pnp(obj, img, TestNoSilentWrongResults.K, ransac=True, **kw)
 
     def test_singular_rotations_in_re(self):
-        from kdfvote.metrics import re
+        from kdfvote.evaluation.metrics import re
 
         with pytest.raises(ValueError, match="R_gt is singular"):
             re(np.eye(3), np.zeros((3, 3)))

@@ -1,4 +1,4 @@
-"""kdfvote.metrics: bop_toolkit's pose errors and the paper's accuracy helpers.
+"""kdfvote.evaluation.metrics: bop_toolkit's pose errors and the paper's accuracy helpers.
 
 The errors are checked on real LM-O models and poses against plain re-implementations written
 independently here (other formulas: a 3x4 camera matrix with OpenCV's homogeneous conversions, 4x4
@@ -16,7 +16,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from kdfvote import metrics as M
+from kdfvote.evaluation import metrics as M
 
 from conftest import require, require_data
 

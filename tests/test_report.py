@@ -1,4 +1,4 @@
-"""kdfvote.report: per-object accuracy tables (the paper's Occlusion LINEMOD layout)."""
+"""kdfvote.evaluation.report: per-object accuracy tables (the paper's Occlusion LINEMOD layout)."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from kdfvote.report import LMO_OBJECTS, build_report, to_markdown, write_report
+from kdfvote.evaluation.report import LMO_OBJECTS, build_report, to_markdown, write_report
 
 # The KDFNet column of the paper's tab:linemod:results (ADD(-S) %), rebuilt from counts out of 1000
 PAPER_ADD_S = {1: 19.5, 5: 78.4, 6: 28.2, 8: 75.1, 9: 38.6, 10: 51.2, 11: 52.1, 12: 59.0}

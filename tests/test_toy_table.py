@@ -12,7 +12,7 @@ from conftest import require
 require("cv2")
 
 from kdfvote.cli import main  # noqa: E402
-from kdfvote.toy_table import ToySettings, noisy_fields, toy_table  # noqa: E402
+from kdfvote.evaluation.toy_table import ToySettings, noisy_fields, toy_table  # noqa: E402
 
 
 def test_noise_moves_circles_and_lines_by_the_same_amount():

@@ -1,7 +1,7 @@
 """Argument checks shared by the vote, geometry and metrics: one place, one wording per check.
 
 Imports only NumPy, so the vote's leaf (:mod:`kdfvote.voting._inputs`), :mod:`kdfvote.geometry`
-and :mod:`kdfvote.metrics` can all import it without importing each other.
+and :mod:`kdfvote.evaluation.metrics` can all import it without importing each other.
 
 Two message families live here, because tests and users rely on both: the vote's
 (``"n_voters: expected an integer >= 3, got 2"``) and geometry's (``"K must be finite (no NaN or

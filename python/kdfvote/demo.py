@@ -107,7 +107,8 @@ def run_demo(
         --fields synthetic`` prints (the scene, a table of true vs voted keypoints, the pose's
         errors, the picture written).
     """
-    from . import metrics, viz
+    from . import viz
+    from .evaluation import metrics
     from .pipeline import pose_from_fields
 
     s = make_scene(seed, sigma=sigma, outliers=outliers)

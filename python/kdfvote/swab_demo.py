@@ -30,9 +30,9 @@ def scene_errors(
     pose, item: dict[str, Any], mesh_points: np.ndarray, keypoints_3d: np.ndarray
 ) -> dict[str, float]:
     """Keypoint errors and the roll-invariant 2D projection error of one estimate."""
+    from .evaluation.metrics import proj
     from .geometry import project
     from .geometry.axial import canonical_roll
-    from .metrics import proj
 
     Rg, tg = canonical_roll(item["R"], item["t"], keypoints_3d)
     Re, te = canonical_roll(pose.R, pose.t, keypoints_3d)

@@ -1,5 +1,5 @@
 """``kdfvote eval``: score checkpoints (or ground-truth fields) on a BOP split and write the
-paper's table, a summary JSON and the BOP results CSV (:mod:`kdfvote.evaluate` does the work).
+paper's table, a summary JSON and the BOP results CSV (:mod:`kdfvote.evaluation.run` does the work).
 
 Under ``torchrun`` the frames are sharded by rank, the per-rank CSVs merged and the records
 gathered by rank 0, which alone writes the report.
@@ -24,7 +24,7 @@ EXTRAS = ("geometry",)  # BOP images, masks and metrics; checkpoints and --worke
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from ..evaluate import FIELD_SOURCES
+    from ..evaluation.run import FIELD_SOURCES
 
     p.add_argument(
         "checkpoints",
@@ -85,7 +85,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _obj_id(spec: str, meta: dict) -> tuple[int, str]:
-    from ..report import LMO_OBJECTS
+    from ..evaluation.report import LMO_OBJECTS
 
     if "=" in spec:
         obj, path = spec.split("=", 1)
@@ -158,7 +158,7 @@ def _gather(args: argparse.Namespace, records: list, rank: int, world: int) -> l
     merged into ``--csv``."""
     import torch.distributed as dist
 
-    from ..bop_files import merge_bop_csv
+    from ..evaluation.bop_files import merge_bop_csv
 
     gathered: list[Any] | None = [None] * world if rank == 0 else None
     dist.gather_object(records, gathered, dst=0)
@@ -216,10 +216,10 @@ def _settings(args, boxes, box_label, records, world, elapsed) -> dict[str, Any]
 
 def run(args: argparse.Namespace) -> int:
     from .._io import atomic_write
-    from ..bop_files import check_bop_csv, load_detections, write_bop_csv
     from ..data.bop import BOPDataset
-    from ..evaluate import evaluate, summarize
-    from ..report import build_report, to_markdown, write_report
+    from ..evaluation.bop_files import check_bop_csv, load_detections, write_bop_csv
+    from ..evaluation.report import build_report, to_markdown, write_report
+    from ..evaluation.run import evaluate, summarize
 
     rank, world, local_rank = _dist()
     _check_extras(args, world)

@@ -86,7 +86,7 @@ def _image_ids(path: str, index: int, scene_id: int) -> tuple[int, int]:
 
 
 def _checkpoint_obj_id(meta: dict) -> int | None:
-    from ..report import LMO_OBJECTS
+    from ..evaluation.report import LMO_OBJECTS
 
     name = (meta.get("object") or {}).get("name")
     by_name = {v: k for k, v in LMO_OBJECTS.items()}
@@ -140,7 +140,7 @@ def _detections(args: argparse.Namespace, obj_id: int | None):
     """The ``--detections`` by (scene_id, im_id, obj_id), or None."""
     if not args.detections:
         return None
-    from ..bop_files import load_detections
+    from ..evaluation.bop_files import load_detections
 
     if obj_id is None:
         raise SystemExit(
@@ -256,7 +256,7 @@ def run(args: argparse.Namespace) -> int:
         + (f"; {failed} of {len(args.images)} images failed" if failed else "")
     )
     if args.csv:
-        from ..bop_files import write_bop_csv
+        from ..evaluation.bop_files import write_bop_csv
 
         write_bop_csv(args.csv, rows)
         print(f"wrote {args.csv}")

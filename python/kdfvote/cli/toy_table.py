@@ -1,5 +1,5 @@
 """``kdfvote toy-table``: the paper's Table I, distance vs direction voting on the swab set
-(:mod:`kdfvote.toy_table` measures; this prints the table beside the paper's)."""
+(:mod:`kdfvote.evaluation.toy_table` measures; this prints the table beside the paper's)."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ EXTRAS = ("geometry",)  # the toy renders and the metrics; --fields trained load
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from ..toy_table import ToySettings
+    from ..evaluation.toy_table import ToySettings
 
     d = ToySettings()
     p.add_argument(
@@ -63,7 +63,7 @@ def run(args: argparse.Namespace) -> int:
     if args.fields == "trained":
         _extras.check("toy-table --fields trained", ("torch",))
     from .._io import atomic_write
-    from ..toy_table import ToySettings, dumps, format_table, toy_table
+    from ..evaluation.toy_table import ToySettings, dumps, format_table, toy_table
 
     settings = ToySettings(
         fields=args.fields,

@@ -3,8 +3,8 @@
 ``kdfvote eval [CHECKPOINT...] --bop ROOT`` (:mod:`kdfvote.cli.eval`) scores the instances of a
 BOP split (or exactly those of ``--targets test_targets_bop19.json``) and writes:
 
-- the paper's Occlusion LINEMOD table (``kdfvote.report``) as Markdown and JSON (``--out``), its
-  caption saying which fields and which boxes were used;
+- the paper's Occlusion LINEMOD table (:mod:`kdfvote.evaluation.report`) as Markdown and JSON
+  (``--out``), its caption saying which fields and which boxes were used;
 - ``--json OUT``: ``{"objects": {"<obj_id>": {"add_s_accuracy", "proj_accuracy", "auc", "n"}},
   "mean": {...}, "settings": {...}}`` (accuracies and AUC in percent);
 - ``--csv OUT``: the BOP challenge's results file (``scene_id,im_id,obj_id,score,R,t,time``,
@@ -44,31 +44,10 @@ from typing import Any, cast
 
 import numpy as np
 
+from .._checks import is_int
 from . import metrics
-from .bop_files import (  # re-exported: kdfvote.evaluate's public names
-    BOP_CSV_HEADER,
-    check_bop_csv,
-    load_detections,
-    merge_bop_csv,
-    read_bop_csv,
-    write_bop_csv,
-)
 
-# importable from here as before the command moved to kdfvote.cli.eval
-from .report import LMO_OBJECTS, build_report, to_markdown, write_report  # noqa: F401
-
-__all__ = [
-    "BOP_CSV_HEADER",
-    "FIELD_SOURCES",
-    "check_bop_csv",
-    "evaluate",
-    "evaluate_item",
-    "load_detections",
-    "merge_bop_csv",
-    "read_bop_csv",
-    "summarize",
-    "write_bop_csv",
-]
+__all__ = ["FIELD_SOURCES", "evaluate", "evaluate_item", "summarize"]
 
 #: Where the fields come from: the network, ground truth, ground truth plus noise.
 FIELD_SOURCES = ("model", "gt", "noisy")
@@ -164,9 +143,9 @@ def _as_list(batch):
 
 def _gt_pose(inst, K, kp3d, fields: str, noise: tuple[float, float], seed: list[int], vote_kw):
     """Vote GT (or noisy GT) fields over the instance's visible mask and solve PnP."""
-    from . import kdf
-    from .geometry import project
-    from .pipeline import pose_from_fields
+    from .. import kdf
+    from ..geometry import project
+    from ..pipeline import pose_from_fields
 
     mask = inst.get("mask_visib")
     if mask is None or not np.any(mask):
@@ -228,7 +207,8 @@ def evaluate(
         fields: "model", "gt" or "noisy" (see the module docstring).
         boxes: ``fields="model"``: "gt" (the annotation's ``bbox_visib``, else ``bbox``),
             "detections" (from ``detections``) or "none" (the whole image).
-        detections: from :func:`load_detections`, for ``boxes="detections"``.
+        detections: from :func:`kdfvote.evaluation.bop_files.load_detections`, for
+            ``boxes="detections"``.
         keypoints_3d: obj_id -> (K, 3) model keypoints for ``fields="gt"|"noisy"`` (default:
             ``pvnet_keypoints`` of the object's model points, 8 FPS + the box centre).
         obj_ids: the objects to evaluate (default: ``estimators``' keys for "model", all of the
@@ -254,7 +234,7 @@ def evaluate(
             detections for ``boxes="detections"``, a bad shard.
     """
     if limit is not None and (
-        isinstance(limit, bool) or not isinstance(limit, (int, np.integer)) or limit < 1
+        not is_int(limit) or limit < 1
     ):
         raise ValueError(f"limit: expected None or an integer >= 1, got {limit!r}")
     if fields not in FIELD_SOURCES:
@@ -293,7 +273,7 @@ def evaluate(
     frames = _Frames(dataset, shard, need_image=fields == "model", need_masks=fields != "model")
     kp3d = dict(keypoints_3d or {})
     if fields != "model":
-        from .keypoints import pvnet_keypoints
+        from ..keypoints import pvnet_keypoints
 
         for obj in {dataset._annotation(*dataset.key(i))["obj_id"] for _, ix in shard for i in ix}:
             kp3d.setdefault(int(obj), pvnet_keypoints(dataset.model_points(obj), n_fps=8))

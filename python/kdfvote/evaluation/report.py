@@ -21,7 +21,8 @@ from typing import Any
 
 import numpy as np
 
-from ._io import atomic_write
+from .._checks import is_int
+from .._io import atomic_write
 
 __all__ = ["LMO_OBJECTS", "build_report", "to_markdown", "write_report"]
 
@@ -61,7 +62,7 @@ def _key(rec: Mapping[str, Any], i: int, names: Mapping[int, str]) -> tuple[int 
     if obj_id is None and name is None:
         raise ValueError(f"records[{i}] needs an 'obj_id' or a 'name'")
     if obj_id is not None:
-        if isinstance(obj_id, bool) or not isinstance(obj_id, (int, np.integer)):
+        if not is_int(obj_id):
             raise ValueError(f"records[{i}]['obj_id'] must be an int, got {obj_id!r}")
         obj_id = int(obj_id)
         if name is None:

@@ -1,11 +1,12 @@
 """The paper's Table I (``tab:toy``): distance vs direction voting on the swab-stick toy set.
 
 Every number goes through the package's own chain: fields -> vote (:func:`kdfvote.vote` or
-:func:`kdfvote.direction.direction_vote`) -> axis pose (:func:`kdfvote.axial.solve_axis_pose`,
-the swab's four keypoints are collinear) -> 2D projection error on the swab mesh against the
-ground-truth pose, both with the canonical roll (:func:`kdfvote.axial.canonical_roll`), so the
-unobservable roll about the axis does not count. A scene counts as correct at ``p`` px when the
-mean distance between the mesh's vertices projected with the two poses is below ``p``.
+:func:`kdfvote.voting.direction.direction_vote`) -> axis pose
+(:func:`kdfvote.geometry.axial.solve_axis_pose`, the swab's four keypoints are collinear) -> 2D
+projection error on the swab mesh against the ground-truth pose, both with the canonical roll
+(:func:`kdfvote.geometry.axial.canonical_roll`), so the unobservable roll about the axis does not
+count. A scene counts as correct at ``p`` px when the mean distance between the mesh's vertices
+projected with the two poses is below ``p``.
 
 Voters are the ground-truth mask, or the mask with small discs removed around the projected
 keypoints (``mask_occluded``), for both methods, as in the paper.
@@ -31,8 +32,10 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from .._checks import is_int
+
 if TYPE_CHECKING:
-    from .voting._inputs import Refinement
+    from ..voting._inputs import Refinement
 
 __all__ = ["PAPER", "ToySettings", "format_table", "noisy_fields", "toy_table"]
 
@@ -136,7 +139,7 @@ def noisy_fields(
 
 
 def _proj_error(R, t, item, pts, kps3) -> float:
-    from .geometry.axial import canonical_roll
+    from ..geometry.axial import canonical_roll
     from .metrics import proj
 
     Rg, tg = canonical_roll(item["R"], item["t"], kps3)
@@ -145,7 +148,7 @@ def _proj_error(R, t, item, pts, kps3) -> float:
 
 
 def _pose_error(res, item, pts, kps3, weighted: bool, mask) -> float:
-    from .pipeline import pose_from_keypoints
+    from ..pipeline import pose_from_keypoints
 
     try:
         pose = pose_from_keypoints(
@@ -166,18 +169,18 @@ def toy_table(settings: ToySettings, *, progress: bool = True) -> dict[str, Any]
     """
     from tqdm.auto import tqdm
 
-    from .data.toy import SwabDataset
-    from .voting import vote
-    from .voting.direction import direction_vote
+    from ..data.toy import SwabDataset
+    from ..voting import vote
+    from ..voting.direction import direction_vote
 
     s = settings
     if s.fields not in ("noisy", "trained"):
         raise ValueError(f"fields: expected 'noisy' or 'trained', got {s.fields!r}")
-    if isinstance(s.n, bool) or not isinstance(s.n, int) or s.n < 1:
+    if not is_int(s.n) or s.n < 1:
         raise ValueError(f"n: expected an int >= 1, got {s.n!r}")
     nets: dict[str, Any] = {}
     if s.fields == "trained":
-        from .model import load_model
+        from ..model import load_model
 
         for kind, path in (("distance", s.distance_ckpt), ("direction", s.direction_ckpt)):
             if path is None:

@@ -25,8 +25,8 @@ from typing import Any
 
 import numpy as np
 
-from ._checks import _array, _intrinsics, _points, _pose_stack, _positive
-from .geometry.projection import _project_poses
+from .._checks import _array, _intrinsics, _points, _pose_stack, _positive
+from ..geometry.projection import _project_poses
 
 __all__ = [
     "LMO_SYMMETRIC_IDS",
@@ -187,7 +187,7 @@ def proj_sym(R_est, t_est, R_gt, t_gt, K, pts, syms):
     ``min_S proj(est, gt . S)`` over the symmetry transformations ``syms`` (the list
     :func:`get_symmetry_transformations` returns, identity included; a continuous symmetry such as
     the swab's or a bottle's comes discretised). For objects whose keypoints lie on the symmetry
-    axis, :func:`kdfvote.axial.canonical_roll` applied to both poses gives the exact
+    axis, :func:`kdfvote.geometry.axial.canonical_roll` applied to both poses gives the exact
     roll-invariant error instead of a discretised one.
 
     Returns:
