@@ -134,7 +134,7 @@ fn main() {
         let ms = min_ms(
             || {
                 for _ in 0..k {
-                    std::hint::black_box(kdfvote_core::score::Voters::new(&points, &radii, 0.4));
+                    std::hint::black_box(kdfvote_core::voters::Voters::new(&points, &radii, 0.4));
                 }
             },
             21,
@@ -177,7 +177,7 @@ fn main() {
             21,
         );
         println!("{:<28} {ms:8.3} ms", "16 x preemptive_winner");
-        let voters = kdfvote_core::score::Voters::new(&p, &r, 0.4);
+        let voters = kdfvote_core::voters::Voters::new(&p, &r, 0.4);
         let tight = voters.tight_layout();
         let ms = min_ms(
             || {

@@ -6,8 +6,8 @@
 //! compared on the same pixels.
 
 use crate::error::VoteError;
+use crate::input::{first_invalid, object_pixels, FieldShape, KeypointVote, MAX_TRIPLETS};
 use crate::rng::{sample_without_replacement, Purpose, Stream};
-use crate::vote::{first_invalid, object_pixels, FieldShape, KeypointVote, MAX_TRIPLETS};
 use crate::Point;
 use rayon::prelude::*;
 

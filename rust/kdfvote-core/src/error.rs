@@ -1,6 +1,7 @@
-//! One error type for the crate: each variant names the argument at fault so that bindings can
-//! turn it into a precise exception.
+//! The votes' error type: each variant names the argument at fault so that bindings can turn it
+//! into a precise exception. (The renderer has its own, `render::error::RenderError`.)
 
+use crate::alloc::AllocError;
 use std::fmt;
 
 #[derive(Debug, Clone, PartialEq)]
@@ -58,13 +59,15 @@ impl fmt::Display for VoteError {
                 write!(f, "{arg}: index {index} out of range for {len} points")
             }
             VoteError::ThreadPool(msg) => write!(f, "num_threads: cannot start thread pool: {msg}"),
-            VoteError::OutOfMemory { arg, bytes } => write!(
-                f,
-                "{arg}: cannot allocate {:.1} MB; ask for less (a smaller {arg})",
-                *bytes as f64 / 1e6
-            ),
+            VoteError::OutOfMemory { arg, bytes } => AllocError { arg, bytes: *bytes }.fmt(f),
         }
     }
 }
 
 impl std::error::Error for VoteError {}
+
+impl From<AllocError> for VoteError {
+    fn from(AllocError { arg, bytes }: AllocError) -> Self {
+        VoteError::OutOfMemory { arg, bytes }
+    }
+}

@@ -88,11 +88,12 @@ fn solve_pairs(v: &[Vec<f64>; 9], hx: &mut [f64], hy: &mut [f64]) {
     #[cfg(target_arch = "x86_64")]
     {
         if std::arch::is_x86_feature_detected!("avx512f") {
-            // SAFETY: the CPU supports AVX-512F, checked just above.
+            // SAFETY: `solve_pairs_avx512` needs only AVX-512F, which the CPU has (checked just
+            // above).
             return unsafe { solve_pairs_avx512(v, hx, hy) };
         }
         if std::arch::is_x86_feature_detected!("avx2") {
-            // SAFETY: the CPU supports AVX2, checked just above.
+            // SAFETY: `solve_pairs_avx2` needs only AVX2, which the CPU has (checked just above).
             return unsafe { solve_pairs_avx2(v, hx, hy) };
         }
     }
@@ -101,13 +102,13 @@ fn solve_pairs(v: &[Vec<f64>; 9], hx: &mut [f64], hy: &mut [f64]) {
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
-unsafe fn solve_pairs_avx512(v: &[Vec<f64>; 9], hx: &mut [f64], hy: &mut [f64]) {
+fn solve_pairs_avx512(v: &[Vec<f64>; 9], hx: &mut [f64], hy: &mut [f64]) {
     solve_pairs_portable(v, hx, hy)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-unsafe fn solve_pairs_avx2(v: &[Vec<f64>; 9], hx: &mut [f64], hy: &mut [f64]) {
+fn solve_pairs_avx2(v: &[Vec<f64>; 9], hx: &mut [f64], hy: &mut [f64]) {
     solve_pairs_portable(v, hx, hy)
 }
 

@@ -7,11 +7,30 @@
 //!
 //! Pixel coordinates are (x, y) = (column, row): the centre of pixel `[row i, col j]` is `(j, i)`.
 //! This crate has no Python dependency; `kdfvote-py` wraps it.
+//!
+//! Modules in layers, each using only the ones below it:
+//! - leaves: [`alloc`] (fallible buffers), [`error`], [`rng`], [`circle`], [`input`] (what the
+//!   votes take and give, field checks, object pixels);
+//! - [`kernel`]: the f32 inlier-count SIMD kernel over a checked, padded voter layout;
+//! - [`voters`], [`hypotheses`]: voters and their layout; circle-pair hypotheses in SIMD lanes;
+//! - [`score`], `ties`, [`winner`]: counts per hypothesis, exact f64 tie-breaks, the winner's
+//!   rule;
+//! - [`preemptive`], [`refine`]: the preemptive schedule; Gauss-Newton refinement and covariance;
+//! - [`parallel`], [`vote`], [`direction`]: fork-safe pools and the two votes' entry points;
+//! - [`raster`]: the mesh rasterizer.
+//!
+//! Every `unsafe` block is either a call of a `#[target_feature]` function right after the
+//! run-time check of that feature, or a SIMD load or store whose bounds a type invariant or an
+//! assert guarantees; its `SAFETY:` comment says which (clippy refuses one without).
 
+#![deny(unsafe_op_in_unsafe_fn, clippy::undocumented_unsafe_blocks)]
+
+pub mod alloc;
 pub mod circle;
 pub mod direction;
 pub mod error;
 pub mod hypotheses;
+pub mod input;
 pub mod kernel;
 pub mod parallel;
 pub mod preemptive;
@@ -21,10 +40,12 @@ pub mod rng;
 pub mod score;
 mod ties;
 pub mod vote;
+pub mod voters;
 pub mod winner;
 
 pub use error::VoteError;
-pub use vote::{vote, FieldShape, KeypointVote, Strategy, VoteParams};
+pub use input::{FieldShape, KeypointVote};
+pub use vote::{vote, Strategy, VoteParams};
 
 /// A 2D point (x, y) in pixels.
 pub type Point = [f64; 2];

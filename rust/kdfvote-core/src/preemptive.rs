@@ -12,12 +12,12 @@
 //!
 //! Blocks are consecutive in the order [`stride_order`] gives, which spreads them over the object
 //! even when the voters are every mask pixel in row-major order. Partial counts are exact (f64),
-//! so `kdfvote.reference` reproduces the schedule.
+//! so `kdfvote.voting.reference` reproduces the schedule.
 
+use crate::alloc::try_vec;
 use crate::error::VoteError;
 use crate::kernel::LANES;
-use crate::score::Voters;
-use crate::vote::try_vec;
+use crate::voters::Voters;
 use crate::winner::select_winner;
 use crate::Point;
 

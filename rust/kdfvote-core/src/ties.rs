@@ -17,9 +17,9 @@
 //! |s″| <= 1/ρ, |s‴| <= 3/ρ² at distance ρ >= d/2 from the voter (|δ| <= d/2), so
 //! |R| <= (2/d + 4(|s_c| + |δ|)/d²) |δ|³.
 
+use crate::alloc::try_vec;
 use crate::error::VoteError;
-use crate::score::Voters;
-use crate::vote::try_vec;
+use crate::voters::Voters;
 use crate::Point;
 use rayon::prelude::*;
 
@@ -56,9 +56,10 @@ fn model(v: &Voters, c: Point) -> Model {
         near: Vec::new(),
     };
     for i in 0..v.len() {
-        let (ax, ay) = (c[0] - v.x[i], c[1] - v.y[i]);
+        let (x, y, r) = v.voter(i);
+        let (ax, ay) = (c[0] - x, c[1] - y);
         let d = (ax * ax + ay * ay).sqrt();
-        let s = d - v.r[i];
+        let s = d - r;
         m.max_s = m.max_s.max(s.abs());
         if d < NEAR || d.is_nan() {
             m.near.push(i);
@@ -93,8 +94,9 @@ fn interval(m: &Model, v: &Voters, h: Point) -> Option<(f64, f64)> {
         .near
         .iter()
         .map(|&i| {
-            let (ax, ay) = (h[0] - v.x[i], h[1] - v.y[i]);
-            let s = (ax * ax + ay * ay).sqrt() - v.r[i];
+            let (x, y, r) = v.voter(i);
+            let (ax, ay) = (h[0] - x, h[1] - y);
+            let s = (ax * ax + ay * ay).sqrt() - r;
             s * s
         })
         .sum();
@@ -166,7 +168,17 @@ pub(crate) fn contenders(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::winner::evaluate;
+
+    /// (inlier count, Σ residual² over the inliers) of h, summed plainly (`winner::evaluate`
+    /// sums the same terms in lanes, which differs by rounding far below the intervals' slack).
+    fn evaluate(v: &Voters, h: Point) -> (i64, f64) {
+        let inliers = (0..v.len()).filter(|&i| v.is_inlier(i, h));
+        inliers.fold((0, 0.0), |(count, fit), i| {
+            let (x, y, r) = v.voter(i);
+            let s = ((h[0] - x).powi(2) + (h[1] - y).powi(2)).sqrt() - r;
+            (count + 1, fit + s * s)
+        })
+    }
 
     #[test]
     fn intervals_contain_the_exact_sums() {
@@ -187,7 +199,7 @@ mod tests {
             let a = j as f64 * 2.399;
             let r = 0.3 * (j as f64 / 400.0).powi(3);
             let h = [k[0] + r * a.cos(), k[1] + r * a.sin()];
-            let exact = evaluate(&v, h, u32::MAX, None).unwrap();
+            let exact = evaluate(&v, h);
             if let Some((lo, hi)) = interval(&m, &v, h) {
                 certified += 1;
                 assert_eq!(exact.0, 1600);

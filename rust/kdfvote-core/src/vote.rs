@@ -1,30 +1,20 @@
 //! The distance vote for whole fields: voters from the mask, triplets, hypotheses, scores, argmax,
 //! optional refinement; parallel over batch × keypoints (and hypotheses inside each).
 
+use crate::alloc::try_vec;
 use crate::error::VoteError;
 use crate::hypotheses::extend_hypotheses;
+use crate::input::{
+    check_threshold, first_invalid, invalid_distance, object_pixel_lists, FieldShape, KeypointVote,
+    MAX_TRIPLETS,
+};
 use crate::preemptive::{preemptive_winner, with_stride_order};
 use crate::refine::{refine_log, refine_winner, Refinement};
 use crate::rng::{sample_without_replacement, triplets, Purpose, Stream};
-use crate::score::{check_threshold, Voters};
+use crate::voters::Voters;
 use crate::winner::select_winner;
 use crate::Point;
 use rayon::prelude::*;
-
-/// Shape of a batch of fields (B, K, H, W); the mask is (B, H, W).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct FieldShape {
-    pub batch: usize,
-    pub keypoints: usize,
-    pub height: usize,
-    pub width: usize,
-}
-
-impl FieldShape {
-    pub(crate) fn pixels(&self) -> usize {
-        self.height * self.width
-    }
-}
 
 /// How hypotheses are scored.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -77,23 +67,9 @@ impl Default for VoteParams {
     }
 }
 
-/// Upper bound on `n_triplets` (and the direction vote's hypotheses): 2^24 triplets already need
-/// ~1 GB of hypotheses and counts per keypoint. Within the bound the big buffers are reserved
-/// fallibly, so a machine without that memory gets [`VoteError::OutOfMemory`], not an abort.
-pub const MAX_TRIPLETS: usize = 1 << 24;
-
 /// Bytes one keypoint's vote holds at its peak per triplet: three f64 hypotheses (48), their
 /// loose counts (12) and candidate indices (12).
 pub const BYTES_PER_TRIPLET: usize = 72;
-
-/// An empty Vec with room for `n` items, or an error naming `arg` when the memory is not there.
-pub(crate) fn try_vec<T>(n: usize, arg: &'static str) -> Result<Vec<T>, VoteError> {
-    let mut v = Vec::new();
-    let bytes = n.saturating_mul(std::mem::size_of::<T>());
-    v.try_reserve_exact(n)
-        .map_err(|_| VoteError::OutOfMemory { arg, bytes })?;
-    Ok(v)
-}
 
 impl VoteParams {
     pub fn validate(&self) -> Result<(), VoteError> {
@@ -123,19 +99,6 @@ impl VoteParams {
         }
         Ok(())
     }
-}
-
-/// The outcome for one keypoint.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct KeypointVote {
-    /// NaN when fewer than 3 voters took part.
-    pub keypoint: Point,
-    /// Inliers of the winning hypothesis (before refinement).
-    pub score: i64,
-    /// Voters that took part.
-    pub n_voters: i64,
-    /// Set when `refine` is on.
-    pub covariance: Option<[[f64; 2]; 2]>,
 }
 
 /// Vote every field of `kdf` (B, K, H, W, row-major) over `mask` (B, H, W, nonzero = object).
@@ -189,102 +152,6 @@ pub fn vote(
         return Err(VoteError::EmptyMask { batch_index: b });
     }
     results.into_iter().collect()
-}
-
-/// Index of the first value failing `valid`, scanned in parallel over large chunks (a
-/// per-element parallel search is many times slower). Each chunk is first tested with a
-/// non-short-circuiting fold, which vectorises; only a failing chunk is searched.
-pub(crate) fn first_invalid(values: &[f32], valid: impl Fn(f32) -> bool + Sync) -> Option<usize> {
-    const CHUNK: usize = 1 << 16;
-    values
-        .par_chunks(CHUNK)
-        .enumerate()
-        .filter_map(|(c, chunk)| {
-            if all_valid(chunk, &valid) {
-                return None;
-            }
-            chunk.iter().position(|&v| !valid(v)).map(|i| c * CHUNK + i)
-        })
-        .min()
-}
-
-/// Whether every value passes `valid`: a fold without short-circuit, which vectorises; on
-/// AVX-512 with 16 lanes (the crate builds for baseline x86-64, where it got 4, and the scan
-/// of the fields was 8 % of a preemptive vote).
-fn all_valid(chunk: &[f32], valid: &impl Fn(f32) -> bool) -> bool {
-    #[cfg(target_arch = "x86_64")]
-    {
-        if std::arch::is_x86_feature_detected!("avx512f") {
-            // SAFETY: the CPU supports AVX-512F, checked just above.
-            return unsafe { all_valid_avx512(chunk, valid) };
-        }
-    }
-    all_valid_portable(chunk, valid)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-unsafe fn all_valid_avx512(chunk: &[f32], valid: &impl Fn(f32) -> bool) -> bool {
-    all_valid_portable(chunk, valid)
-}
-
-#[inline(always)]
-fn all_valid_portable(chunk: &[f32], valid: &impl Fn(f32) -> bool) -> bool {
-    chunk.iter().fold(true, |ok, &v| ok & valid(v))
-}
-
-/// The object pixels (row-major indices, ascending) of each of the batch's masks; an empty mask
-/// is an error naming its batch index.
-pub(crate) fn object_pixels(mask: &[u8], shape: FieldShape) -> Result<Vec<Vec<u32>>, VoteError> {
-    let pixels = object_pixel_lists(mask, shape);
-    match pixels.iter().position(|p| p.is_empty()) {
-        Some(b) => Err(VoteError::EmptyMask { batch_index: b }),
-        None => Ok(pixels),
-    }
-}
-
-/// The object pixels of each mask, empty ones included. A first pass counts them (a plain sum,
-/// which vectorises); the second writes every pixel's index and advances past the object ones
-/// only, without a branch (an `if` per pixel mispredicted at every edge of the mask: this
-/// serial scan was 5 % of a preemptive vote), skipping eight background pixels at a time.
-fn object_pixel_lists(mask: &[u8], shape: FieldShape) -> Vec<Vec<u32>> {
-    let hw = shape.pixels();
-    (0..shape.batch)
-        .into_par_iter()
-        .map(|b| {
-            let m = &mask[b * hw..(b + 1) * hw];
-            let count = m.iter().map(|&v| (v != 0) as usize).sum::<usize>();
-            let mut out = vec![0u32; count + 1]; // + 1: the slot written past the last pixel
-            let mut n = 0;
-            for (w, bytes) in m.chunks(8).enumerate() {
-                if bytes.len() == 8 && u64::from_ne_bytes(bytes.try_into().expect("8")) == 0 {
-                    continue;
-                }
-                for (i, &v) in bytes.iter().enumerate() {
-                    out[n] = (8 * w + i) as u32;
-                    n += (v != 0) as usize;
-                }
-            }
-            out.truncate(n);
-            out
-        })
-        .collect()
-}
-
-/// The error for the bad distance at flat index `i` of `kdf`, naming its (b, k, y, x).
-fn invalid_distance(kdf: &[f32], shape: FieldShape, i: usize) -> VoteError {
-    let hw = shape.pixels();
-    let (task, pix) = (i / hw, i % hw);
-    VoteError::InvalidDistance {
-        arg: "kdf",
-        index: vec![
-            task / shape.keypoints,
-            task % shape.keypoints,
-            pix / shape.width,
-            pix % shape.width,
-        ],
-        value: kdf[i] as f64,
-    }
 }
 
 /// Division of pixel indices by the image width without a division instruction (one per voter
@@ -502,25 +369,6 @@ mod tests {
             let random = (0..2000).map(|c| s.below(c, u32::MAX as u64) as u32);
             for i in edges.into_iter().chain(random) {
                 assert_eq!(d.quotient(i), i / w as u32, "{i} / {w}");
-            }
-        }
-    }
-
-    #[test]
-    fn object_pixels_match_a_plain_filter() {
-        // Odd sizes leave a tail shorter than the 8-byte words.
-        for (h, w) in [(1, 1), (3, 5), (7, 13), (16, 16)] {
-            let s = Stream::new(7, (h * w) as u64, Purpose::Voters);
-            let mask: Vec<u8> = (0..2 * h * w)
-                .map(|i| (s.below(i as u64, 3) == 0) as u8 * (1 + (i % 200) as u8))
-                .collect();
-            let got = object_pixel_lists(&mask, shape(2, 1, h, w));
-            for (b, pixels) in got.iter().enumerate() {
-                let m = &mask[b * h * w..(b + 1) * h * w];
-                let want: Vec<u32> = (0..(h * w) as u32)
-                    .filter(|&i| m[i as usize] != 0)
-                    .collect();
-                assert_eq!(pixels, &want, "{h} x {w}, mask {b}");
             }
         }
     }

@@ -11,8 +11,10 @@
 //! Dropping is exact, so the winner is the same whatever order (or thread) evaluates the
 //! candidates.
 
+use crate::alloc::try_vec;
 use crate::error::VoteError;
-use crate::score::{Voters, EXACT_BLOCK};
+use crate::ties::contenders;
+use crate::voters::{Voters, EXACT_BLOCK};
 use crate::Point;
 use rayon::prelude::*;
 
@@ -38,6 +40,13 @@ impl Eval {
     }
 }
 
+impl Voters {
+    /// Σ (‖h − p‖ − D_p)² over the inliers of h: how well its supporters fit it.
+    pub fn inlier_sq_residuals(&self, h: Point) -> f64 {
+        evaluate(self, h, u32::MAX, None).map_or(0.0, |e| e.1)
+    }
+}
+
 /// Exact (count, Σ residual² over inliers) of h; None as soon as it provably loses to `best`
 /// (count, fit). `loose` is an upper bound on its count.
 pub(crate) fn evaluate(
@@ -49,11 +58,12 @@ pub(crate) fn evaluate(
     #[cfg(target_arch = "x86_64")]
     {
         if std::arch::is_x86_feature_detected!("avx512f") {
-            // SAFETY: the CPU supports AVX-512F, checked just above.
+            // SAFETY: `evaluate_avx512` needs only AVX-512F, which the CPU has (checked just
+            // above); its loads are bounds-checked by its own assert.
             return unsafe { evaluate_avx512(v, h, loose, best) };
         }
         if std::arch::is_x86_feature_detected!("avx2") {
-            // SAFETY: the CPU supports AVX2, checked just above.
+            // SAFETY: `evaluate_avx2` needs only AVX2, which the CPU has (checked just above).
             return unsafe { evaluate_avx2(v, h, loose, best) };
         }
     }
@@ -66,7 +76,7 @@ pub(crate) fn evaluate(
 /// square roots scalar, and the finalists' fits took 10 % of a preemptive vote.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
-unsafe fn evaluate_avx512(
+fn evaluate_avx512(
     v: &Voters,
     h: Point,
     loose: u32,
@@ -74,15 +84,20 @@ unsafe fn evaluate_avx512(
 ) -> Option<(i64, f64)> {
     use std::arch::x86_64::*;
     let n = v.len();
-    let padded = v.x.len();
-    debug_assert_eq!(padded % EXACT_BLOCK, 0);
+    let columns @ [x, y, r, lo2, hi2] = v.columns();
+    let padded = x.len();
+    // What the unchecked loads below rely on (`Voters` keeps it; checked here once per call).
+    assert!(
+        padded.is_multiple_of(EXACT_BLOCK) && columns.iter().all(|c| c.len() == padded),
+        "voters padded to whole blocks"
+    );
     let (hx, hy) = (_mm512_set1_pd(h[0]), _mm512_set1_pd(h[1]));
     let one = _mm512_set1_epi64(1);
     let mut count = _mm512_setzero_si512();
     let mut sum = _mm512_setzero_pd();
     let lanes = |sum: __m512d| {
         let mut s = [0f64; L];
-        // SAFETY: s holds 8 f64.
+        // SAFETY: `s` is an array of L = 8 f64, one 512-bit vector: the store stays inside it.
         unsafe { _mm512_storeu_pd(s.as_mut_ptr(), sum) };
         s
     };
@@ -91,14 +106,16 @@ unsafe fn evaluate_avx512(
         let end = start + EXACT_BLOCK;
         let mut i = start;
         while i < end {
-            // SAFETY: i + L <= end <= padded, the length of all five arrays.
+            // SAFETY: i + L <= end <= padded: i steps by L from a multiple of EXACT_BLOCK (a
+            // multiple of L) to below end, and padded, the length of all five columns, is a
+            // multiple of EXACT_BLOCK (both asserted above).
             let (x, y, r, lo, hi) = unsafe {
                 (
-                    _mm512_loadu_pd(v.x.as_ptr().add(i)),
-                    _mm512_loadu_pd(v.y.as_ptr().add(i)),
-                    _mm512_loadu_pd(v.r.as_ptr().add(i)),
-                    _mm512_loadu_pd(v.lo2.as_ptr().add(i)),
-                    _mm512_loadu_pd(v.hi2.as_ptr().add(i)),
+                    _mm512_loadu_pd(x.as_ptr().add(i)),
+                    _mm512_loadu_pd(y.as_ptr().add(i)),
+                    _mm512_loadu_pd(r.as_ptr().add(i)),
+                    _mm512_loadu_pd(lo2.as_ptr().add(i)),
+                    _mm512_loadu_pd(hi2.as_ptr().add(i)),
                 )
             };
             let dx = _mm512_sub_pd(hx, x);
@@ -130,12 +147,7 @@ unsafe fn evaluate_avx512(
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-unsafe fn evaluate_avx2(
-    v: &Voters,
-    h: Point,
-    loose: u32,
-    best: Option<(i64, f64)>,
-) -> Option<(i64, f64)> {
+fn evaluate_avx2(v: &Voters, h: Point, loose: u32, best: Option<(i64, f64)>) -> Option<(i64, f64)> {
     evaluate_portable(v, h, loose, best)
 }
 
@@ -155,7 +167,8 @@ fn evaluate_portable(
     best: Option<(i64, f64)>,
 ) -> Option<(i64, f64)> {
     let n = v.len();
-    let padded = v.x.len();
+    let [x, y, r, lo2, hi2] = v.columns();
+    let padded = x.len();
     debug_assert_eq!(padded % EXACT_BLOCK, 0);
     let (hx, hy) = (h[0], h[1]);
     let mut count = [0i64; L];
@@ -163,8 +176,8 @@ fn evaluate_portable(
     let mut start = 0;
     while start < padded {
         let end = start + EXACT_BLOCK;
-        let (x, y) = (&v.x[start..end], &v.y[start..end]);
-        let (r, lo, hi) = (&v.r[start..end], &v.lo2[start..end], &v.hi2[start..end]);
+        let (x, y) = (&x[start..end], &y[start..end]);
+        let (r, lo, hi) = (&r[start..end], &lo2[start..end], &hi2[start..end]);
         for c in 0..EXACT_BLOCK / L {
             for l in 0..L {
                 let i = c * L + l;
@@ -201,18 +214,12 @@ pub fn select_winner(
         return Ok((0, 0)); // every count is 0: the lowest index wins
     }
     if top as usize == voters.len() {
-        if let Some(c) = crate::ties::contenders(hyps, loose, voters)? {
+        if let Some(c) = contenders(hyps, loose, voters)? {
             return Ok(race(&c, hyps, loose, voters));
         }
     }
     let wanted = loose.iter().filter(|&&c| c > 0).count();
-    let mut candidates: Vec<u32> = Vec::new();
-    candidates
-        .try_reserve_exact(wanted)
-        .map_err(|_| VoteError::OutOfMemory {
-            arg: "n_triplets",
-            bytes: wanted * 4,
-        })?;
+    let mut candidates: Vec<u32> = try_vec(wanted, "n_triplets")?;
     candidates.extend((0..hyps.len() as u32).filter(|&i| loose[i as usize] > 0));
     // Highest loose counts first: they are the likeliest winners, and a sorted chunk can stop
     // at the first candidate that cannot reach its best.
@@ -307,7 +314,7 @@ mod tests {
                 k[1] - 0.29 * (j % 7) as f64 + 1.0,
             ];
             let full = evaluate_portable(&v, h, u32::MAX, None).unwrap();
-            // SAFETY: the CPU supports AVX-512F, checked above.
+            // SAFETY: `evaluate_avx512` needs only AVX-512F, which the CPU has (checked above).
             let fast = unsafe { evaluate_avx512(&v, h, u32::MAX, None) }.unwrap();
             assert_eq!(full.0, fast.0);
             assert_eq!(full.1.to_bits(), fast.1.to_bits(), "hypothesis {h:?}");
@@ -350,7 +357,9 @@ mod tests {
         assert_eq!(got, brute_force(&hyps, &points, &radii, 0.4));
         assert_eq!(got.1, 300);
         // Same winner from a single thread and from several.
-        let one = crate::parallel::pool(Some(1))
+        let one = rayon::ThreadPoolBuilder::new()
+            .num_threads(1)
+            .build()
             .unwrap()
             .install(|| select_winner(&hyps, &loose, &v).unwrap());
         assert_eq!(one, got);
