@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 import numbers
-from typing import Any
+from typing import Any, TypeGuard
 
 import numpy as np
 
@@ -44,8 +44,14 @@ def _as_numpy(x: Any, name: str) -> np.ndarray:
     raise TypeError(f"{name}: expected a numpy array or torch tensor, got {type(x).__name__}")
 
 
+def is_int(value: object) -> TypeGuard[int]:
+    """True for an integer: a Python or NumPy integer, not a bool (``True`` is an ``int`` to
+    Python), a float, a complex number, None or an array. The package's one integer test."""
+    return isinstance(value, numbers.Integral) and not isinstance(value, (bool, np.bool_))
+
+
 def _check_int(name: str, value: Any, minimum: int, maximum: int = 2**64 - 1) -> int:
-    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+    if not is_int(value):
         raise TypeError(f"{name}: expected an integer >= {minimum}, got {type(value).__name__}")
     value = int(value)
     if value < minimum:

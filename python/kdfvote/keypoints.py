@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ._checks import is_int
+
 __all__ = ["axis_keypoints", "bbox_center", "farthest_point_sampling", "pvnet_keypoints"]
 
 
@@ -66,7 +68,7 @@ def farthest_point_sampling(points, k: int, init: str | int = "center") -> np.nd
     """
     pts = _as_points(points)
     n = pts.shape[0]
-    if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or not 1 <= k <= n:
+    if not is_int(k) or not 1 <= k <= n:
         raise ValueError(f"k must be an integer in [1, {n}] (the number of points), got {k!r}")
     return pts[_fps_indices(pts, int(k), init)]
 
@@ -80,7 +82,7 @@ def _fps_indices(pts: np.ndarray, k: int, init: str | int) -> np.ndarray:
         first = int(np.argmax(dist))
     elif isinstance(init, str) and init == "first":
         first = 0
-    elif isinstance(init, (int, np.integer)) and not isinstance(init, bool) and 0 <= init < n:
+    elif is_int(init) and 0 <= init < n:
         first = int(init)
     else:
         raise ValueError(f"init must be 'center', 'first' or an index in [0, {n}), got {init!r}")
@@ -141,7 +143,7 @@ def axis_keypoints(points, axis, n: int = 2, *, offset=None) -> np.ndarray:
         o = np.asarray(offset, dtype=np.float64)
         if o.shape != (3,) or not np.all(np.isfinite(o)):
             raise ValueError(f"offset must be a finite (3,) point, got {np.asarray(offset)!r}")
-    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 2:
+    if not is_int(n) or n < 2:
         raise ValueError(f"n must be an integer >= 2, got {n!r}")
     s = (pts - o) @ a
     steps = np.linspace(s.min(), s.max(), int(n))

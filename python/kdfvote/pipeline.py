@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from ._checks import is_int
 from .geometry import solve_pnp
 from .voting import vote
 
@@ -94,7 +95,7 @@ def supported_keypoints(
     ``min_inliers >= 3`` asks for independent support.)
     """
     for name, v in (("min_voters", min_voters), ("min_inliers", min_inliers)):
-        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
+        if not is_int(v) or v < 0:
             raise ValueError(f"{name}: expected an integer >= 0, got {v!r}")
     if isinstance(min_inlier_ratio, bool) or not (
         isinstance(min_inlier_ratio, (int, float, np.number)) and 0 <= min_inlier_ratio <= 1

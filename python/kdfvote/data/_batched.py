@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Iterator
 
-import numpy as np
+from .._checks import is_int
 
 
 class BatchRenderedDataset:
@@ -22,7 +22,7 @@ class BatchRenderedDataset:
         return self.n
 
     def _index(self, i: int) -> int:
-        if isinstance(i, bool) or not isinstance(i, (int, np.integer)):
+        if not is_int(i):
             raise TypeError(f"index: expected an int, got {type(i).__name__}")
         j = int(i) + self.n if i < 0 else int(i)
         if not 0 <= j < self.n:

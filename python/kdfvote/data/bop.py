@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from .._checks import is_int
 from .mesh import Mesh, load_mesh
 from .render import render_batch
 
@@ -77,7 +78,7 @@ def _ids(values: Any, arg: str) -> list[int]:
     except TypeError:
         raise TypeError(f"{arg}: expected a sequence of integer ids, got {values!r}") from None
     for v in out:
-        if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
+        if not is_int(v):
             raise TypeError(f"{arg}: expected integer ids, got {v!r}")
     return [int(v) for v in out]
 
@@ -201,7 +202,7 @@ class BOPDataset:
                                 f"{d / 'scene_gt.json'}: image {im_id} instance {gt_id} "
                                 f"lacks {key!r}"
                             )
-                    if isinstance(a["obj_id"], bool) or not isinstance(a["obj_id"], int):
+                    if not is_int(a["obj_id"]):
                         raise ValueError(
                             f"{d / 'scene_gt.json'}: image {im_id} instance "
                             f"{gt_id}: obj_id must be an integer, got "
@@ -362,7 +363,7 @@ class BOPDataset:
         return self._index[i]
 
     def __getitem__(self, i: int) -> dict:
-        if isinstance(i, bool) or not isinstance(i, (int, np.integer)):
+        if not is_int(i):
             raise TypeError(f"index: expected an int, got {type(i).__name__}")
         if not -len(self) <= i < len(self):
             raise IndexError(f"index {i} out of range for {len(self)} items")

@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from .. import _core
-from .._checks import check_intrinsics  # the one K check, shared with PnP
+from .._checks import check_intrinsics, is_int  # the one K check, shared with PnP
 from ..geometry.projection import project as project_points  # the one projection, old name
 from .mesh import Mesh, as_mesh
 
@@ -153,7 +153,7 @@ def _intrinsics(K: Any, n: int) -> np.ndarray:
 
 
 def _size(v: Any, arg: str) -> int:
-    if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v <= 0:
+    if not is_int(v) or v <= 0:
         raise ValueError(f"{arg}: expected a positive int, got {v!r}")
     return int(v)
 
@@ -167,7 +167,7 @@ def _flag(v: Any, arg: str) -> bool:
 def _threads(v: Any) -> int | None:
     if v is None:
         return None
-    if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not 1 <= v < 2**63:
+    if not is_int(v) or not 1 <= v < 2**63:
         raise ValueError(f"num_threads: expected None or an integer >= 1, got {v!r}")
     return int(v)
 

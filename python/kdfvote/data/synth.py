@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from .._checks import is_int
 from ..geometry import project, random_rotation
 from ._batched import BatchRenderedDataset
 from .mesh import Mesh
@@ -195,7 +196,7 @@ class SynthDataset(BatchRenderedDataset):
             source = BOPDataset(source, obj_ids=[int(obj_id)])
         self.source = source
         self.obj_id = int(obj_id)
-        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 0:
+        if not is_int(n) or n < 0:
             raise ValueError(f"n: expected an int >= 0, got {n!r}")
         self.n, self.seed = int(n), int(seed)
         if size is not None:

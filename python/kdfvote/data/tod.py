@@ -25,6 +25,8 @@ from typing import Any
 
 import numpy as np
 
+from .._checks import is_int
+
 __all__ = [
     "PbtxtError",
     "TODDataset",
@@ -335,7 +337,7 @@ class TODDataset:
         return out
 
     def __getitem__(self, i: int) -> dict:
-        if isinstance(i, bool) or not isinstance(i, (int, np.integer)):
+        if not is_int(i):
             raise TypeError(f"index: expected an int, got {type(i).__name__}")
         if not -len(self) <= i < len(self):
             raise IndexError(f"index {i} out of range for {len(self)} frames")

@@ -17,6 +17,7 @@ from typing import Literal
 
 import numpy as np
 
+from .._checks import is_int
 from ..geometry import project, random_rotation
 from ._batched import BatchRenderedDataset
 from .mesh import Mesh
@@ -140,9 +141,9 @@ class SwabDataset(BatchRenderedDataset):
         distance: float = 300.0,
         occlusion_radius: float | None = None,
     ) -> None:
-        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 0:
+        if not is_int(n) or n < 0:
             raise ValueError(f"n: expected an int >= 0, got {n!r}")
-        if isinstance(size, bool) or not isinstance(size, (int, np.integer)) or size < 16:
+        if not is_int(size) or size < 16:
             raise ValueError(f"size: expected an int >= 16, got {size!r}")
         if not distance > SWAB_LENGTH / 2 + 10:
             raise ValueError(f"distance: expected > {SWAB_LENGTH / 2 + 10} mm, got {distance!r}")

@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from .._checks import _array, _intrinsics, _points, _rank_ok
+from .._checks import _array, _intrinsics, _points, _rank_ok, is_int
 from .rigid import _rodrigues
 
 __all__ = ["MAX_RANSAC_ITERATIONS", "refine_pnp_weighted", "solve_pnp"]
@@ -299,8 +299,7 @@ def _check_ransac(threshold: Any, iterations: Any, confidence: Any) -> None:
             f"ransac_threshold must be a finite number > 0 (pixels), got {threshold!r}"
         )
     if (
-        isinstance(iterations, bool)
-        or not isinstance(iterations, (int, np.integer))
+        not is_int(iterations)
         or not (1 <= iterations <= MAX_RANSAC_ITERATIONS)
     ):
         raise ValueError(

@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from .._checks import is_int
 from ..losses import DEFAULT_E
 from ..model import BACKBONES, FIELDS
 
@@ -156,7 +157,7 @@ class TrainConfig:
 
 
 def _is_int(v: Any) -> bool:
-    return isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_))
+    return is_int(v)
 
 
 def _is_real(v: Any) -> bool:
