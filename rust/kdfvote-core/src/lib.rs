@@ -17,7 +17,8 @@
 //!   rule;
 //! - [`preemptive`], [`refine`]: the preemptive schedule; Gauss-Newton refinement and covariance;
 //! - [`parallel`], [`vote`], [`direction`]: fork-safe pools and the two votes' entry points;
-//! - [`raster`]: the mesh rasterizer.
+//! - [`render`]: the mesh rasterizer, its own tree with its own error type; of the rest it uses
+//!   only [`alloc`].
 //!
 //! Every `unsafe` block is either a call of a `#[target_feature]` function right after the
 //! run-time check of that feature, or a SIMD load or store whose bounds a type invariant or an
@@ -34,8 +35,8 @@ pub mod input;
 pub mod kernel;
 pub mod parallel;
 pub mod preemptive;
-pub mod raster;
 pub mod refine;
+pub mod render;
 pub mod rng;
 pub mod score;
 mod ties;

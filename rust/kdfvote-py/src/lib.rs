@@ -2,6 +2,7 @@
 //! GIL and map errors; validation and the algorithm live in the core crate and `kdfvote.voting`.
 
 mod args;
+mod defaults;
 mod direction;
 mod errors;
 mod render;
@@ -54,7 +55,7 @@ fn hypotheses<'py>(
     let t: Vec<[i64; 3]> = t.rows().into_iter().map(|r| [r[0], r[1], r[2]]).collect();
     let hyps = py
         .detach(|| kdfvote_core::hypotheses::hypotheses(&pts, &r, &t))
-        .map_err(CoreError)?;
+        .map_err(CoreError::Vote)?;
     let n = hyps.len();
     let flat: Vec<f64> = hyps.into_iter().flatten().collect();
     flat.into_pyarray(py).reshape([n, 2])
@@ -129,9 +130,9 @@ fn vote<'py>(
         n_triplets,
         threshold,
         max_distance,
-        refine: Refinement::parse(refine).map_err(CoreError)?,
+        refine: Refinement::parse(refine).map_err(CoreError::Vote)?,
         seed,
-        strategy: Strategy::parse(strategy).map_err(CoreError)?,
+        strategy: Strategy::parse(strategy).map_err(CoreError::Vote)?,
     };
     let field = kdf.as_slice()?;
     let object = mask.as_slice()?;
@@ -180,6 +181,7 @@ fn _after_fork_in_child() {
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    defaults::add(m)?;
     m.add_function(wrap_pyfunction!(hypotheses, m)?)?;
     m.add_function(wrap_pyfunction!(score, m)?)?;
     m.add_function(wrap_pyfunction!(vote, m)?)?;

@@ -1,8 +1,9 @@
-//! Bindings for the headless rasterizer (`kdfvote_core::raster`); `kdfvote.data.render` is the
+//! Bindings for the headless rasterizer (`kdfvote_core::render`); `kdfvote.data.render` is the
 //! Python API over them.
 
 use crate::errors::run_detached;
-use kdfvote_core::raster::{self, Instance, Mesh, RenderParams, View};
+use kdfvote_core::render::render;
+use kdfvote_core::render::scene::{Instance, Mesh, RenderParams, View};
 use numpy::{
     IntoPyArray, PyArray3, PyArray4, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2,
     PyReadonlyArray3, PyUntypedArrayMethods,
@@ -176,7 +177,7 @@ pub fn rasterize<'py>(
         cull_backfaces,
         default_color,
     };
-    let fr = run_detached(py, num_threads, || raster::render(&meshes, &views, &params))?;
+    let fr = run_detached(py, num_threads, || render(&meshes, &views, &params))?;
     Ok((
         fr.rgb.into_pyarray(py).reshape([n, height, width, 3])?,
         fr.depth.into_pyarray(py).reshape([n, height, width])?,
