@@ -8,7 +8,7 @@
 //! Pixel coordinates are (x, y) = (column, row): the centre of pixel `[row i, col j]` is `(j, i)`.
 //! This crate has no Python dependency; `kdfvote-py` wraps it.
 //!
-//! Modules in layers, each using only the ones below it:
+//! Modules in layers, each using only the ones below it (`tests/module_graph.rs` checks it):
 //! - leaves: [`alloc`] (fallible buffers), [`error`], [`rng`], [`circle`], [`input`] (what the
 //!   votes take and give, field checks, object pixels);
 //! - [`kernel`]: the f32 inlier-count SIMD kernel over a checked, padded voter layout;
