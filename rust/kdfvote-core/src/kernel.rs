@@ -279,9 +279,9 @@ fn groups(hyps: &[[f32; 2]]) -> impl Iterator<Item = [[f32; 2]; GROUP]> + '_ {
 }
 
 fn count_portable(v: &KernelVoters, start: usize, end: usize, hyps: &[[f32; 2]], out: &mut [u32]) {
+    let [x, y, lo, hi] = v.steps(start, end);
     for (g, o) in groups(hyps).zip(out.chunks_mut(GROUP)) {
         let mut acc = [[0u32; LANES]; GROUP];
-        let [x, y, lo, hi] = v.steps(start, end);
         for (((x, y), lo), hi) in x
             .chunks_exact(LANES)
             .zip(y.chunks_exact(LANES))
