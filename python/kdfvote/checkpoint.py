@@ -31,12 +31,15 @@ import math
 import os
 import platform
 import sys
-from typing import Any, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import numpy as np
-import torch
 
+from ._checks import is_int
 from ._io import atomic_open
+
+if TYPE_CHECKING:  # torch loads only where a checkpoint is read or written
+    import torch
 
 __all__ = [
     "FORMAT",
@@ -86,6 +89,8 @@ def weights_digest(state_dict: dict[str, Any]) -> str:
     Stored in each checkpoint as ``weights_sha256`` so that :func:`load_checkpoint` notices
     weights changed on disk (flipped bytes load without any error from ``torch.load``).
     """
+    import torch
+
     h = hashlib.sha256()
     for name in sorted(state_dict):
         t = state_dict[name]
@@ -98,6 +103,8 @@ def weights_digest(state_dict: dict[str, Any]) -> str:
 
 
 def _versions() -> dict[str, str]:
+    import torch
+
     from . import _core  # not the package: it imports the pipeline, which imports this module
 
     out = {
@@ -127,7 +134,7 @@ def _plain(x: Any) -> Any:
         return {str(k): _plain(v) for k, v in x.items()}
     if isinstance(x, (list, tuple)):
         return [_plain(v) for v in x]
-    if isinstance(x, torch.Tensor):
+    if hasattr(x, "detach") and hasattr(x, "tolist"):  # a torch tensor (no torch import here)
         return x.detach().cpu().tolist()
     if isinstance(x, (str, int, float, bool)):
         return x
@@ -139,7 +146,10 @@ def _solver(keypoints_3d: Any) -> str | None:
         return None
     from .geometry.axial import is_collinear
 
-    return "axis" if is_collinear(np.asarray(keypoints_3d, dtype=np.float64)) else "pnp"
+    kp = np.asarray(keypoints_3d, dtype=np.float64)
+    if kp.ndim == 3:  # a network of several objects: (O, K, 3)
+        return "axis" if all(is_collinear(k) for k in kp) else "pnp"
+    return "axis" if is_collinear(kp) else "pnp"
 
 
 def save_checkpoint(
@@ -170,6 +180,8 @@ def save_checkpoint(
         step, epoch: progress of the run.
         extra: anything else (plain values), stored under ``"extra"``.
     """
+    import torch
+
     path = os.fspath(path)
     net = savable(model)
     rng: dict[str, Any] = {"torch": torch.get_rng_state()}
@@ -233,6 +245,8 @@ def load_checkpoint(
 def read_file(path: str | os.PathLike, map_location: Any = "cpu") -> Any:
     """``torch.load(path, weights_only=True)`` (no code runs), any failure one ``ValueError``
     naming the file (``FileNotFoundError`` when there is none)."""
+    import torch
+
     if isinstance(path, (str, os.PathLike)):
         path = os.fspath(path)
     if isinstance(path, str) and not os.path.isfile(path):
@@ -254,7 +268,7 @@ def check_checkpoint(ckpt: Any, path: str, *, verify: bool = True) -> dict[str, 
     if not is_checkpoint(ckpt):
         raise ValueError(f"path: {path} is not a kdfvote checkpoint")
     version = ckpt.get("format_version", 0)
-    if isinstance(version, bool) or not isinstance(version, int):
+    if not is_int(version):
         raise ValueError(f"path: {path} has an invalid format_version {version!r}")
     if version > FORMAT_VERSION:
         raise ValueError(
@@ -268,6 +282,8 @@ def check_checkpoint(ckpt: Any, path: str, *, verify: bool = True) -> dict[str, 
 
 def _check_contents(ckpt: dict[str, Any], path: str) -> None:
     """The checks of :func:`load_checkpoint` ``verify=True``: digest, weights, metadata."""
+    import torch
+
     weights = ckpt.get("model")
     if (
         not isinstance(weights, dict)
@@ -288,7 +304,7 @@ def _check_contents(ckpt: dict[str, Any], path: str) -> None:
     if not isinstance(args, dict):
         raise ValueError(f"path: {path}: 'model_args' is missing")
     k = args.get("num_keypoints")
-    if isinstance(k, bool) or not isinstance(k, int) or k < 1:
+    if not is_int(k) or k < 1:
         raise ValueError(f"path: {path}: model_args.num_keypoints must be an int >= 1, got {k!r}")
     if not isinstance(args.get("backbone"), str):
         raise ValueError(
@@ -301,7 +317,7 @@ def _check_contents(ckpt: dict[str, Any], path: str) -> None:
     if size is not None and not (
         isinstance(size, (list, tuple))
         and len(size) == 2
-        and all(isinstance(s, int) and not isinstance(s, bool) and s > 0 for s in size)
+        and all(is_int(s) and s > 0 for s in size)
     ):
         raise ValueError(f"path: {path}: input_size must be [H, W] of positive ints, got {size!r}")
     obj = ckpt.get("object")
@@ -313,8 +329,10 @@ def _check_contents(ckpt: dict[str, Any], path: str) -> None:
             arr = np.asarray(kp, dtype=np.float64)
         except (TypeError, ValueError):
             arr = np.zeros((0,))
-        if arr.shape != (k, 3) or not np.all(np.isfinite(arr)):
+        n_obj = int(args.get("num_objects", 1))
+        want = (k, 3) if n_obj == 1 else (n_obj, k, 3)  # several objects: (O, K, 3)
+        if arr.shape != want or not np.all(np.isfinite(arr)):
             raise ValueError(
-                f"path: {path}: object.keypoints_3d must be ({k}, 3) finite values for "
+                f"path: {path}: object.keypoints_3d must be {want} finite values for "
                 f"{k} keypoints, got shape {arr.shape}"
             )

@@ -3,10 +3,19 @@
 ``kdfvote export CKPT --onnx OUT.onnx`` writes the network as an ONNX graph with a dynamic batch
 and image size (input ``image``: N x 3 x H x W float32 RGB in [0, 1]; outputs ``kdf`` (N, K, H, W)
 t = log(D / r), or ``direction`` (N, 2K, H, W) for a direction model, and ``mask`` (N, 1, H, W)
-logits), with the metadata PnP needs (keypoints_3d, r, input size, object, field) as JSON in the
-model's ``metadata_props["kdfvote"]``. :class:`OnnxKDFNet` runs it through onnxruntime with the
-interface of :meth:`kdfvote.model.KDFNet.predict_fields`, so
-``PoseEstimator.from_onnx("m.onnx")`` votes and solves PnP as with torch.
+logits), with the metadata PnP and the vote need (keypoints_3d, r, input size, object, field, the
+tuned vote settings) as JSON in the model's ``metadata_props["kdfvote"]``. :class:`OnnxKDFNet`
+runs it through onnxruntime with the interface of :meth:`kdfvote.model.KDFNet.predict_fields`
+(NumPy only: no torch), so ``PoseEstimator.from_onnx("m.onnx")`` votes and solves PnP as with
+torch.
+
+The graph stores the weights losslessly compact (:func:`compact_initializers`): a tensor whose
+float32 values are exactly float16 numbers is stored as float16, one whose values are exactly
+per-channel int8 times a scale (the shipped weights files' large tensors) as int8 and the scales,
+each followed by a Cast (and Mul) that onnxruntime folds into a float32 constant when it loads the
+model. The shipped swab model is 19 MB this way instead of 57 MB, with the same numbers.
+Batch-norm layers stay separate in the file (their statistics are float16 numbers too);
+onnxruntime fuses them into the convolutions at load time.
 
 ``kdfvote export CKPT --weights-only OUT.pt`` writes a kdfvote checkpoint without optimizer,
 scheduler and RNG states and with the weights in float16 (about a quarter of a training
@@ -28,18 +37,31 @@ import numpy as np
 from . import kdf as _kdf
 from ._images import images_nchw
 from ._io import atomic_write
+from .prediction import Prediction
 
-__all__ = ["OnnxKDFNet", "export_onnx", "export_weights", "onnx_bytes"]
+__all__ = ["OnnxKDFNet", "compact_initializers", "export_onnx", "export_weights", "onnx_bytes"]
 
 #: metadata_props key holding the JSON metadata of an exported model.
 META_KEY = "kdfvote"
-_META_FIELDS = ("object", "input_size", "r", "model_args", "step", "config", "versions")
+_META_FIELDS = (
+    "object",
+    "input_size",
+    "r",
+    "model_args",
+    "step",
+    "config",
+    "versions",
+    "vote",
+    "trained",
+)
+#: Initializers with fewer elements stay float32 (not worth a Cast node).
+_COMPACT_MIN = 1024
 
 
 def _load(path: str | os.PathLike):
-    from .model import KDFNet
+    from .model import load_model
 
-    return KDFNet.from_checkpoint(path, map_location="cpu")
+    return load_model(path, map_location="cpu")  # a training checkpoint or a weights file
 
 
 def _plain_meta(model) -> dict[str, Any]:
@@ -54,11 +76,9 @@ def _plain_meta(model) -> dict[str, Any]:
         "r": float(model.r),
         "config": _plain(meta.get("config")),
         "step": meta.get("step"),
-        "model_args": {
-            "num_keypoints": model.num_keypoints,
-            "backbone": model.backbone_name,
-            "field": getattr(model, "field", "distance"),
-        },
+        "model_args": model.model_args,
+        "vote": _plain(meta.get("vote")),  # the vote settings tuned for the network
+        "trained": _plain(meta.get("trained")),
     }
 
 
@@ -93,8 +113,9 @@ def _exportable(model: Any) -> tuple[Any, str]:
 
 def onnx_bytes(model: Any, *, opset: int = 17, sample_size: int = 64) -> bytes:
     """A float32 :class:`kdfvote.model.KDFNet` as a serialised ONNX model (dynamic batch, height
-    and width) with kdfvote's metadata: what :func:`export_onnx` writes, in memory. The model
-    itself is left as it was (a float32 copy is traced)."""
+    and width) with kdfvote's metadata and losslessly compact weights
+    (:func:`compact_initializers`): what :func:`export_onnx` writes, in memory. The model itself
+    is left as it was (a float32 copy is traced). Needs torch and the ``onnx`` package."""
     import copy
 
     import onnx
@@ -120,11 +141,85 @@ def onnx_bytes(model: Any, *, opset: int = 17, sample_size: int = 64) -> bytes:
             output_names=[name, "mask"],
             opset_version=opset,
             dynamic_axes={"image": axes, name: axes, "mask": axes},
+            # batch norms kept as they are (eval mode): their numbers stay the weights file's,
+            # float16-exact; onnxruntime fuses them into the convolutions when it loads
+            training=torch.onnx.TrainingMode.PRESERVE,
         )
     proto = onnx.load_model_from_string(buf.getvalue())
+    compact_initializers(proto)
     entry = proto.metadata_props.add()
     entry.key, entry.value = META_KEY, json.dumps(meta)
     return proto.SerializeToString()
+
+
+def _int8_exact(a: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """``(q, scale)``, int8 (C, ...) and float32 (C,), with ``q * scale[:, None...] == a``
+    exactly in float32 (per output channel, as :mod:`kdfvote.weights` stores its large tensors),
+    or None when ``a`` is not such a product."""
+    c = a.reshape(a.shape[0], -1)
+    amax = np.abs(c).max(axis=1)
+    if not np.all(amax > 0):
+        return None
+    scale = (amax / np.float32(127.0)).astype(np.float32)
+    for _ in range(3):  # the stored scale may be one float32 step from amax / 127
+        q = np.round(c / scale[:, None])
+        exact = np.all(q.astype(np.float32) * scale[:, None] == c, axis=1)
+        if exact.all():
+            return q.astype(np.int8).reshape(a.shape), scale
+        if exact.mean() < 0.5:  # not a quantized tensor: stop early
+            return None
+        for direction in (np.float32(np.inf), np.float32(-np.inf)):
+            step = scale.copy()
+            step[~exact] = np.nextafter(scale[~exact], direction)
+            q2 = np.round(c / step[:, None])
+            fixed = ~exact & np.all(q2.astype(np.float32) * step[:, None] == c, axis=1)
+            scale[fixed] = step[fixed]
+            exact |= fixed
+    return None
+
+
+def compact_initializers(proto: Any) -> dict[str, int]:
+    """Store an ONNX model's float32 weights losslessly smaller, in place: exact float16 values
+    as float16, exact per-channel int8 products as int8 and float32 scales, each restored by a
+    Cast (and a Mul) at the start of the graph, which onnxruntime folds into constants when the
+    model loads. Other tensors stay float32. Returns the elements stored as ``int8``,
+    ``float16`` and ``float32``."""
+    from onnx import TensorProto, helper, numpy_helper
+
+    graph = proto.graph
+    nodes: list[Any] = []
+    counts = {"int8": 0, "float16": 0, "float32": 0}
+    for init in list(graph.initializer):
+        a = numpy_helper.to_array(init)
+        if a.dtype != np.float32:
+            continue
+        name = init.name
+        q = _int8_exact(a) if a.ndim >= 2 and a.size >= _COMPACT_MIN else None
+        if q is not None:
+            scale = q[1].reshape((-1,) + (1,) * (a.ndim - 1))
+            graph.initializer.remove(init)
+            graph.initializer.extend(
+                [
+                    numpy_helper.from_array(q[0], f"{name}__int8"),
+                    numpy_helper.from_array(scale, f"{name}__scale"),
+                ]
+            )
+            nodes += [
+                helper.make_node("Cast", [f"{name}__int8"], [f"{name}__dq"], to=TensorProto.FLOAT),
+                helper.make_node("Mul", [f"{name}__dq", f"{name}__scale"], [name]),
+            ]
+            counts["int8"] += a.size
+        elif a.size >= _COMPACT_MIN and np.array_equal(a.astype(np.float16).astype(np.float32), a):
+            graph.initializer.remove(init)
+            graph.initializer.append(numpy_helper.from_array(a.astype(np.float16), f"{name}__f16"))
+            nodes.append(helper.make_node("Cast", [f"{name}__f16"], [name], to=TensorProto.FLOAT))
+            counts["float16"] += a.size
+        else:
+            counts["float32"] += a.size
+    rest = list(graph.node)
+    del graph.node[:]
+    graph.node.extend(nodes + rest)  # the weights' nodes first: the graph stays sorted
+    return counts
 
 
 def export_onnx(
@@ -198,12 +293,22 @@ class OnnxKDFNet:
         except ImportError as e:  # pragma: no cover - the [onnx] extra
             raise ImportError("OnnxKDFNet needs onnxruntime: pip install 'kdfvote[onnx]'") from e
         so = ort.SessionOptions()
+        so.log_severity_level = 3  # errors only: its load-time notes are not the user's concern
         if num_threads is not None:
             so.intra_op_num_threads = int(num_threads)
         model = path if isinstance(path, bytes) else os.fspath(path)
-        self.session = ort.InferenceSession(
-            model, so, providers=providers or ["CPUExecutionProvider"]
-        )
+        if not isinstance(model, bytes) and not os.path.isfile(model):
+            raise FileNotFoundError(f"path: no such ONNX model file: {model}")
+        try:
+            self.session = ort.InferenceSession(
+                model, so, providers=providers or ["CPUExecutionProvider"]
+            )
+        except Exception as e:  # onnxruntime raises its own kinds (Fail, InvalidProtobuf, ...)
+            first = str(e).strip().splitlines()[0] if str(e).strip() else ""
+            where = "the model" if isinstance(model, bytes) else model
+            raise ValueError(
+                f"path: {where} is not a readable ONNX model ({type(e).__name__}: {first})"
+            ) from e
         raw = self.session.get_modelmeta().custom_metadata_map.get(META_KEY)
         if raw is None:
             raise ValueError(
@@ -216,6 +321,7 @@ class OnnxKDFNet:
         self.num_keypoints = int(meta["model_args"]["num_keypoints"])
         self.field = meta["model_args"].get("field", "distance")
         self.backbone_name = meta["model_args"].get("backbone")
+        self.model_args = dict(meta["model_args"])
         self.r = float(meta["r"])
         self.checkpoint_meta = {k: meta.get(k) for k in _META_FIELDS}
         self.output_names = [o.name for o in self.session.get_outputs()]
@@ -230,8 +336,6 @@ class OnnxKDFNet:
 
     def predict_fields(self, images: Any, r: float | None = None, *, bf16: bool | None = None):
         """As :meth:`kdfvote.model.KDFNet.predict_fields` (NumPy outputs; ``bf16`` ignored)."""
-        from .model import Prediction
-
         del bf16
         r = self.r if r is None else float(r)
         out = self(_to_nchw(images))

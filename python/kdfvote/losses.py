@@ -24,6 +24,7 @@ import torch.nn.functional as F
 from . import kdf as _kdf
 
 __all__ = [
+    "segmentation_loss",
     "DEFAULT_E",
     "beyond_hinge_loss",
     "direction_loss",
@@ -298,6 +299,21 @@ def direction_loss(
     w = (mask != 0).to(pred.dtype)
     loss = F.smooth_l1_loss(pred * w, target * w, reduction="sum", beta=beta)
     return loss / (w.sum() * pred.shape[1]).clamp_min(1.0)
+
+
+def segmentation_loss(logits: torch.Tensor, seg: torch.Tensor) -> torch.Tensor:
+    """Cross-entropy of a network of several objects' segmentation, mean over all pixels.
+
+    Args:
+        logits: (N, O + 1, H, W) class logits (class 0 the background, o + 1 object o).
+        seg: (N, H, W) int64 class of each pixel.
+    """
+    if logits.ndim != 4 or seg.shape != (logits.shape[0], *logits.shape[2:]):
+        raise ValueError(
+            f"logits, seg: expected (N, C, H, W) and (N, H, W), got {tuple(logits.shape)} "
+            f"and {tuple(seg.shape)}"
+        )
+    return F.cross_entropy(logits, seg.long())
 
 
 def mask_loss(

@@ -23,25 +23,43 @@ oneDNN's CPU backward, and extra full-resolution 3x3 head convolutions doubled t
 
 The encoder is torchvision's ResNet built with ``weights=None``; ``pretrained`` loads weights from a
 local file only (a torchvision-style ResNet state dict or a kdfvote checkpoint), never a download.
+
+``backbone="efficientnet-lite0"`` is the network for a CPU (:mod:`kdfvote.encoders`): the
+EfficientNet-Lite0 encoder (``pretrained="imagenet"``: its ImageNet weights from the
+``[efficientnet]`` extra) and a light feature-pyramid decoder whose head runs at ``out_stride`` 4
+(or 2, 1), upsampled bilinearly to the input size, so its fields have the input's size as a
+ResNet KDFNet's do::
+
+    image ─ Lite0 stem s2 ─ blocks ─ s2 (16) s4 (24) s8 (40) s16 (112) s32 (320)
+    decoder: 1x1 laterals to ``width``; from s32 down to ``out_stride``: nearest 2x up + lateral,
+             one depthwise-separable 3x3 block; head 1x1; bilinear up to the input size
+
+Several objects in one network (``num_objects`` O > 1): the head has O x K field channels (object
+o's keypoints at channels o*K .. o*K + K - 1) and a segmentation over O + 1 classes (0 is the
+background, o + 1 object o) instead of the one mask logit; ``predict_fields(..., obj=o)`` reads
+object o's fields and its class probability as the mask.
 """
 
 from __future__ import annotations
 
 import os
-from typing import TYPE_CHECKING, Any, NamedTuple
+from typing import TYPE_CHECKING, Any
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
 from . import kdf as _kdf
+from ._checks import is_int
 from ._images import images_nchw
+from .prediction import Prediction  # torch-free, shared with the ONNX runtime
 
 if TYPE_CHECKING:
     from torchvision.models import ResNet
 
 __all__ = [
     "BACKBONES",
+    "DEFAULT_DECODER",
     "FIELDS",
     "IMAGENET_MEAN",
     "IMAGENET_STD",
@@ -54,8 +72,12 @@ __all__ = [
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
 
-#: Supported encoders: torchvision constructor names.
-BACKBONES = ("resnet18", "resnet34", "resnet50", "resnet101", "resnet152")
+#: Supported encoders: torchvision ResNet constructor names and EfficientNet-Lite0.
+RESNETS = ("resnet18", "resnet34", "resnet50", "resnet101", "resnet152")
+LITE0 = "efficientnet-lite0"
+BACKBONES = (*RESNETS, LITE0)
+#: The light decoder's settings (``KDFNet(decoder=...)``, efficientnet-lite0 only).
+DEFAULT_DECODER = {"out_stride": 4, "width": 64, "depthwise": True}
 
 #: What the network regresses per keypoint: KDFNet's distance (1 channel, t = log(D / r)) or
 #: PVNet's unit direction towards the keypoint (2 channels, x and y), the paper's baseline.
@@ -63,22 +85,6 @@ FIELDS = {"distance": 1, "direction": 2}
 
 _DECODER = (256, 128, 64, 64, 32)  # channels at strides 16, 8, 4, 2, 1
 _STEM = 32  # channels of the full-resolution input features
-
-
-class Prediction(NamedTuple):
-    """Output of :meth:`KDFNet.predict_fields`, ready for :func:`kdfvote.vote`.
-
-    Attributes:
-        distances: (N, K, H, W) float32 decoded distances in pixels (None for a direction model).
-        mask: (N, H, W) float32 mask probabilities in [0, 1] (threshold at 0.5 for the vote's mask).
-        t: (N, K, H, W) float32 raw parameterised outputs (None for a direction model).
-        directions: (N, K, 2, H, W) float32 direction fields of a direction model, else None.
-    """
-
-    distances: Any
-    mask: Any
-    t: Any
-    directions: Any = None
 
 
 def _conv_bn_relu(cin: int, cout: int) -> nn.Sequential:
@@ -102,7 +108,7 @@ class _Up(nn.Module):
 def _build_resnet(name: str) -> ResNet:
     import torchvision
 
-    if name not in BACKBONES:
+    if name not in RESNETS:
         raise ValueError(f"backbone: expected one of {BACKBONES}, got {name!r}")
     net = getattr(torchvision.models, name)(weights=None)
     del net.fc, net.avgpool  # fully convolutional
@@ -121,6 +127,14 @@ class KDFNet(nn.Module):
         r: the r of the parameterisation the network is trained with; :meth:`predict_fields` decodes
             with it (stored in checkpoints).
         field: "distance" (KDFNet) or "direction" (PVNet's unit vectors, 2K channels).
+        num_objects: O, the objects one network poses (per-object fields, a segmentation over
+            O + 1 classes when O > 1).
+        obj_ids: the O objects' dataset ids (e.g. BOP ``obj_id``), default ``0 .. O - 1``.
+        decoder: settings of the light decoder (efficientnet-lite0 only): ``out_stride`` (1, 2, 4),
+            ``width`` (channels), ``depthwise`` (bool); missing keys from ``DEFAULT_DECODER``.
+
+    ``pretrained="imagenet"`` (efficientnet-lite0) loads the encoder's ImageNet weights installed
+    by the ``[efficientnet]`` extra.
 
     ``forward(x)`` takes (N, 3, H, W) float in [0, 1] and returns ``{"kdf": (N, K, H, W) t,
     "mask": (N, 1, H, W) logits}`` (a direction model: ``{"direction": (N, 2K, H, W), "mask"}``,
@@ -138,18 +152,61 @@ class KDFNet(nn.Module):
         *,
         r: float = _kdf.DEFAULT_R,
         field: str = "distance",
+        num_objects: int = 1,
+        obj_ids: list[int] | None = None,
+        decoder: dict[str, Any] | None = None,
     ) -> None:
         super().__init__()
         if int(num_keypoints) < 1:
             raise ValueError(f"num_keypoints: expected >= 1, got {num_keypoints}")
         if field not in FIELDS:
             raise ValueError(f"field: expected one of {sorted(FIELDS)}, got {field!r}")
+        if backbone not in BACKBONES:
+            raise ValueError(f"backbone: expected one of {BACKBONES}, got {backbone!r}")
+        if not is_int(num_objects) or num_objects < 1:
+            raise ValueError(f"num_objects: expected an int >= 1, got {num_objects!r}")
+        self.num_objects = num_objects
+        ids = list(range(num_objects)) if obj_ids is None else [int(i) for i in obj_ids]
+        if len(ids) != num_objects or len(set(ids)) != num_objects:
+            raise ValueError(f"obj_ids: expected {num_objects} distinct ids, got {obj_ids!r}")
+        self.obj_ids = ids
         self.num_keypoints = int(num_keypoints)
         self.field = field
         #: Under autocast, run the 1x1 output head in float32 (see bench/train_speed.py).
         self.head_fp32 = True
         self.backbone_name = backbone
         self.r = float(r)
+        n_fields = self.num_objects * self.num_keypoints * FIELDS[field]
+        self._n_fields = n_fields
+        n_mask = 1 if self.num_objects == 1 else self.num_objects + 1
+        self.register_buffer("mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
+        self.decoder_args: dict[str, Any] | None = None
+        if backbone == LITE0:
+            self._init_lite(decoder, n_fields + n_mask)
+        else:
+            if decoder is not None:
+                raise ValueError(f"decoder: only for backbone={LITE0!r}, got {backbone!r}")
+            self._init_resnet(backbone, n_fields + n_mask)
+        if pretrained is not None:
+            self.load_pretrained(pretrained)
+
+    def _init_lite(self, decoder: dict[str, Any] | None, n_out: int) -> None:
+        from .encoders import EfficientNetLite0, LightDecoder
+
+        args = dict(DEFAULT_DECODER)
+        unknown = set(decoder or {}) - set(args)
+        if unknown:
+            raise ValueError(
+                f"decoder: unknown settings {sorted(unknown)}; expected {sorted(args)}"
+            )
+        args.update(decoder or {})
+        self.decoder_args = args
+        self.encoder = EfficientNetLite0()
+        self.decoder = LightDecoder(self.encoder.channels, **args)
+        self.head = nn.Conv2d(self.decoder.width, n_out, 1)
+
+    def _init_resnet(self, backbone: str, n_out: int) -> None:
         self.encoder = _build_resnet(backbone)
         c2 = self.encoder.conv1.out_channels
         c4, c8, c16, c32 = (
@@ -164,14 +221,30 @@ class KDFNet(nn.Module):
         self.up1 = _Up(d2, _STEM, d1)
         # The two heads, kdf (K channels) and mask (1), as one 1x1 convolution: the same as two
         # 1x1 heads on these features, and one full-resolution pass instead of two on the CPU.
-        self.head = nn.Conv2d(d1, self.num_keypoints * FIELDS[field] + 1, 1)
-        self.register_buffer("mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)
-        self.register_buffer("std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
-        if pretrained is not None:
-            self.load_pretrained(pretrained)
+        self.head = nn.Conv2d(d1, n_out, 1)
+
+    @property
+    def model_args(self) -> dict[str, Any]:
+        """What rebuilds this network (stored in checkpoints, weights files and ONNX metadata)."""
+        args: dict[str, Any] = {
+            "num_keypoints": self.num_keypoints,
+            "backbone": self.backbone_name,
+            "field": self.field,
+        }
+        if self.num_objects > 1:
+            args["num_objects"] = self.num_objects
+            args["obj_ids"] = list(self.obj_ids)
+        if self.decoder_args is not None:
+            args["decoder"] = dict(self.decoder_args)
+        return args
 
     # --------------------------------------------------------------------------------- forward
-    def forward(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
+    def forward(
+        self, x: torch.Tensor, objects: torch.Tensor | None = None
+    ) -> dict[str, torch.Tensor]:
+        """The raw outputs; with ``objects`` ((N,) int64 indices into :attr:`obj_ids`, several
+        objects only), ``kdf`` holds only each image's object's K channels, chosen before the
+        upsampling (cheaper than upsampling all O x K)."""
         if x.ndim != 4 or x.shape[1] != 3:
             raise ValueError(f"x: expected (N, 3, H, W), got shape {tuple(x.shape)}")
         h, w = x.shape[-2:]
@@ -179,6 +252,29 @@ class KDFNet(nn.Module):
         ph, pw = (-h) % 32, (-w) % 32
         if ph or pw:
             x = F.pad(x, (0, pw, 0, ph))
+        if self.decoder_args is not None:
+            y = self._head(self.decoder(self.encoder(x), x))
+        else:
+            y = self._head(self._resnet_features(x))
+        c = self._n_fields
+        name = "kdf" if self.field == "distance" else "direction"
+        fields, mask = y[:, :c], y[:, c:]
+        if objects is not None and self.num_objects > 1:
+            per = self.num_keypoints * FIELDS[self.field]
+            idx = objects.to(y.device).long().view(-1, 1) * per + torch.arange(per, device=y.device)
+            fields = torch.gather(fields, 1, idx[:, :, None, None].expand(-1, -1, *y.shape[-2:]))
+        if self.decoder_args is not None:
+            fields, mask = self.decoder.upsample(fields), self.decoder.upsample(mask)
+        return {name: fields[..., :h, :w], "mask": mask[..., :h, :w]}
+
+    def _head(self, y: torch.Tensor) -> torch.Tensor:
+        if self.head_fp32 and torch.is_autocast_enabled(y.device.type):
+            # the regression output in float32 under bf16/fp16 autocast: one cheap 1x1 conv
+            with torch.autocast(y.device.type, enabled=False):
+                return self.head(y.float())
+        return self.head(y)
+
+    def _resnet_features(self, x: torch.Tensor) -> torch.Tensor:
         e = self.encoder
         s1 = self.stem(x)
         s2 = e.relu(e.bn1(e.conv1(x)))
@@ -190,22 +286,17 @@ class KDFNet(nn.Module):
         y = self.up8(y, s8)
         y = self.up4(y, s4)
         y = self.up2(y, s2)
-        y = self.up1(y, s1)
-        if self.head_fp32 and torch.is_autocast_enabled(y.device.type):
-            # the regression output in float32 under bf16/fp16 autocast: one cheap 1x1 conv
-            with torch.autocast(y.device.type, enabled=False):
-                y = self.head(y.float())
-        else:
-            y = self.head(y)
-        y = y[..., :h, :w]
-        c = self.num_keypoints * FIELDS[self.field]
-        name = "kdf" if self.field == "distance" else "direction"
-        return {name: y[:, :c], "mask": y[:, c:]}
+        return self.up1(y, s1)
 
     # ------------------------------------------------------------------------------- inference
     @torch.no_grad()
     def predict_fields(
-        self, images: Any, r: float | None = None, *, bf16: bool | None = None
+        self,
+        images: Any,
+        r: float | None = None,
+        *,
+        bf16: bool | None = None,
+        obj_id: int | None = None,
     ) -> Prediction:
         """Run the network in eval mode and decode its fields for :func:`kdfvote.vote`.
 
@@ -217,12 +308,16 @@ class KDFNet(nn.Module):
             bf16: run the forward in bfloat16 autocast on the CPU; None (default) does so where
                 the CPU has native bf16 (AMX / AVX512-BF16, :func:`kdfvote.model.cpu_bf16`).
                 Outputs are float32 either way; CUDA always runs in float32 here.
+            obj_id: for a network of several objects, the object (one of :attr:`obj_ids`) whose
+                fields and mask to return (its class probability of the segmentation); required
+                there, and must be None or the one id for a single-object network.
 
         Returns:
             :class:`Prediction` (distances (N, K, H, W), mask (N, H, W), t (N, K, H, W), all
             float32): NumPy arrays for NumPy input, tensors on the model's device for a tensor.
         """
         r = self.r if r is None else float(r)
+        o = self.object_index(obj_id)
         as_numpy = not isinstance(images, torch.Tensor)
         device = next(self.parameters()).device
         x = _images_to_tensor(images).to(device).contiguous(memory_format=torch.channels_last)
@@ -231,10 +326,14 @@ class KDFNet(nn.Module):
         self.eval()
         try:
             with torch.autocast("cpu", dtype=torch.bfloat16, enabled=use_bf16):
-                out = self(x)
+                objects = torch.full((x.shape[0],), o, dtype=torch.long)
+                out = self(x, objects if self.num_objects > 1 else None)
         finally:
             self.train(was_training)
-        mask = torch.sigmoid(out["mask"].float())[:, 0]
+        if self.num_objects > 1:
+            mask = torch.softmax(out["mask"].float(), dim=1)[:, o + 1]
+        else:
+            mask = torch.sigmoid(out["mask"].float())[:, 0]
         if self.field == "direction":
             n, _, h, w = out["direction"].shape
             v = out["direction"].float().reshape(n, self.num_keypoints, 2, h, w).contiguous()
@@ -246,6 +345,27 @@ class KDFNet(nn.Module):
         if as_numpy:
             return Prediction(dist.cpu().numpy(), mask.cpu().numpy(), t.cpu().numpy())
         return Prediction(dist, mask, t)
+
+    def object_index(self, obj_id: int | None) -> int:
+        """The index in :attr:`obj_ids` of ``obj_id`` (0 for a single-object network and None).
+
+        Raises:
+            ValueError: ``obj_id`` missing for a network of several objects, or not one of its ids.
+        """
+        if obj_id is None:
+            if self.num_objects > 1:
+                raise ValueError(
+                    f"obj_id: this network poses {self.num_objects} objects {self.obj_ids}; "
+                    "say which (obj_id=...)"
+                )
+            return 0
+        if not is_int(obj_id):
+            raise TypeError(f"obj_id: expected an int, got {type(obj_id).__name__}")
+        if int(obj_id) not in self.obj_ids:
+            if self.num_objects == 1:
+                return 0  # a single-object network poses whatever id its caller gives it
+            raise ValueError(f"obj_id: expected one of {self.obj_ids}, got {obj_id}")
+        return self.obj_ids.index(int(obj_id))
 
     # ----------------------------------------------------------------------------- weights I/O
     def load_pretrained(self, path: str | os.PathLike) -> list[str]:
@@ -259,6 +379,8 @@ class KDFNet(nn.Module):
         from .checkpoint import check_checkpoint, is_checkpoint, read_file
         from .weights import is_weights, unpack_weights
 
+        if isinstance(path, str) and path == "imagenet":
+            return self._load_imagenet()
         path = os.fspath(path)
         obj = read_file(path)
         if is_weights(obj):
@@ -273,9 +395,28 @@ class KDFNet(nn.Module):
         found = obj.get("state_dict", obj) if isinstance(obj, dict) else None
         if not isinstance(found, dict):
             raise ValueError(f"pretrained: {path} is neither a kdfvote checkpoint nor a state dict")
-        enc = {k.removeprefix("module."): v for k, v in found.items() if not k.startswith("fc.")}
+        if self.backbone_name == LITE0:
+            from .encoders import CLASSIFIER_PREFIXES
+
+            enc = {k: v for k, v in found.items() if not k.startswith(CLASSIFIER_PREFIXES)}
+        else:
+            enc = {
+                k.removeprefix("module."): v for k, v in found.items() if not k.startswith("fc.")
+            }
         self.encoder.load_state_dict(enc, strict=True)
         return sorted(f"encoder.{k}" for k in enc)
+
+    def _load_imagenet(self) -> list[str]:
+        if self.backbone_name != LITE0:
+            raise ValueError(
+                f"pretrained: 'imagenet' is installed for {LITE0!r} only (the [efficientnet] "
+                f"extra); for {self.backbone_name!r} give a local torchvision state dict"
+            )
+        from .encoders import imagenet_weights
+
+        sd = imagenet_weights()
+        self.encoder.load_state_dict(sd, strict=True)
+        return sorted(f"encoder.{k}" for k in sd)
 
     @classmethod
     def from_checkpoint(cls, path: str | os.PathLike, map_location: Any = "cpu") -> KDFNet:
@@ -302,6 +443,9 @@ def _build(cls, model_args: dict, r: float, state: dict, meta: dict, map_locatio
         model_args["backbone"],
         r=r,
         field=model_args.get("field", "distance"),
+        num_objects=int(model_args.get("num_objects", 1)),
+        obj_ids=model_args.get("obj_ids"),
+        decoder=model_args.get("decoder"),
     )
     model.load_state_dict(state)
     model.checkpoint_meta = meta

@@ -19,13 +19,14 @@ import hashlib
 import io
 import os
 from importlib import resources
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import torch
 
 from ._io import atomic_write
-from .checkpoint import savable
+
+if TYPE_CHECKING:  # torch loads only where a weights file is read or written
+    import torch
 
 __all__ = [
     "PRETRAINED",
@@ -41,10 +42,16 @@ FORMAT_VERSION = 1
 #: Tensors with more elements than this are stored as per-channel int8 (the rest float16).
 INT8_MIN_ELEMENTS = 1_000_000
 
-#: Models shipped in the package (``kdfvote/pretrained/<name>.pt``); see docs/training.md.
+#: Models shipped in the package, by name: each is ``kdfvote/pretrained/<name>.pt`` (a weights
+#: file, for torch) and ``<name>.onnx`` (the same numbers exported with ``kdfvote export --onnx``,
+#: for onnxruntime without torch); see docs/training.md. A new model is its two files and a line
+#: here.
 PRETRAINED = {
     "swab": "the swab stick of the toy set (kdfvote.data.toy), distance fields, 256 x 256 scenes",
 }
+
+#: ``pretrained_path(name, kind)``: the file suffix of each kind.
+PRETRAINED_KINDS = {"torch": ".pt", "onnx": ".onnx"}
 
 _META_KEYS = ("object", "input_size", "r", "config", "step", "versions", "vote", "trained")
 
@@ -63,6 +70,8 @@ def _digest(tensors: dict[str, Any]) -> str:
 
 
 def _pack(state: dict[str, torch.Tensor], int8: bool) -> dict[str, Any]:
+    import torch
+
     out: dict[str, Any] = {}
     for name, v in state.items():
         v = v.detach().cpu()
@@ -103,6 +112,10 @@ def save_weights(
         int8: store the tensors of more than ``INT8_MIN_ELEMENTS`` elements as per-channel int8
             (a resnet18 KDFNet: 19 MB instead of 28 MB); False keeps every tensor float16.
     """
+    import torch
+
+    from .checkpoint import savable
+
     net = savable(model)
     packed = _pack(net.state_dict(), bool(int8))
     meta_out: dict[str, Any] = {k: meta.get(k) for k in _META_KEYS if k in meta}
@@ -110,11 +123,7 @@ def save_weights(
     blob = {
         "format": FORMAT,
         "format_version": FORMAT_VERSION,
-        "model_args": {
-            "num_keypoints": net.num_keypoints,
-            "backbone": net.backbone_name,
-            "field": getattr(net, "field", "distance"),
-        },
+        "model_args": net.model_args,
         "meta": meta_out,
         "tensors": packed,
         "sha256": _digest(packed),
@@ -136,6 +145,8 @@ def unpack_weights(obj: Any, path: str) -> tuple[dict[str, Any], dict[str, Any],
             f"path: {path} has weights format {obj['format_version']}; this "
             f"kdfvote reads up to {FORMAT_VERSION}"
         )
+    import torch
+
     if _digest(obj["tensors"]) != obj.get("sha256"):
         raise ValueError(f"path: {path} is corrupted (its tensors do not match their digest)")
     state = _unpack(obj["tensors"])
@@ -149,19 +160,24 @@ def is_weights(obj: Any) -> bool:
     return isinstance(obj, dict) and obj.get("format") == FORMAT
 
 
-def pretrained_path(name: str) -> str:
-    """The file of a shipped model (see :data:`PRETRAINED`)."""
+def pretrained_path(name: str, kind: str = "torch") -> str:
+    """The file of a shipped model (see :data:`PRETRAINED`): ``kind="torch"`` its weights file
+    (``<name>.pt``), ``"onnx"`` its ONNX export (``<name>.onnx``, no torch needed)."""
     if name not in PRETRAINED:
         raise ValueError(f"name: expected one of {sorted(PRETRAINED)}, got {name!r}")
-    ref = resources.files("kdfvote") / "pretrained" / f"{name}.pt"
+    if kind not in PRETRAINED_KINDS:
+        raise ValueError(f"kind: expected one of {sorted(PRETRAINED_KINDS)}, got {kind!r}")
+    ref = resources.files("kdfvote") / "pretrained" / f"{name}{PRETRAINED_KINDS[kind]}"
     path = os.fspath(ref)  # type: ignore[call-overload]
     if not os.path.isfile(path):
-        raise ValueError(f"name: the {name!r} weights are missing from this install ({path})")
+        raise ValueError(f"name: the {name!r} {kind} model is missing from this install ({path})")
     return path
 
 
 def max_int8_error(state: dict[str, torch.Tensor]) -> float:
     """Largest relative (to each channel's largest weight) rounding error of the int8 tensors."""
+    import torch
+
     worst = 0.0
     for v in state.values():
         if v.is_floating_point() and v.numel() > INT8_MIN_ELEMENTS and v.ndim >= 2:

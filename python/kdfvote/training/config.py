@@ -38,21 +38,36 @@ class TrainConfig:
 
     Attributes:
         out_dir: folder for ``checkpoint.pt``, ``metrics.jsonl`` and ``config.json``.
-        dataset: "toy" (``kdfvote.data.toy.SwabDataset``) or "bop" (``kdfvote.data.synth``);
-            ignored when :func:`train` gets a ``source``.
+        dataset: "toy" (``kdfvote.data.toy.SwabDataset``), "bop" (``kdfvote.data.synth``) or
+            "mesh" (``kdfvote.data.object_crops.ObjectCrops``: renders of ``meshes`` over
+            ``backgrounds``, one network for all of them); ignored when :func:`train` gets a
+            ``source``.
         dataset_size: number of toy / synthetic images.
         data_root: BOP root folder (dataset "bop").
         obj_id: BOP object id (dataset "bop").
         fps_keypoints: dataset "bop": farthest-point-sampled keypoints on the model; K is this
             plus one (the bounding-box centre), 9 by default as in PVNet and the paper.
         scene_size: dataset "toy": side of the rendered scenes in pixels (None: ``input_size``).
+        meshes: dataset "mesh": PLY or OBJ files, one object each.
+        mesh_unit: dataset "mesh": the meshes' unit, "mm", "cm", "m" or "auto" (a PLY comment
+            naming the unit, else metres when the largest mesh is under 5 units across, else mm);
+            poses and distances are in millimetres.
+        obj_ids: dataset "mesh": the objects' ids (default: the number in ``obj_000005.ply``-style
+            names, else 1, 2, ...).
+        camera: dataset "mesh": ``[fx, fy, cx, cy]`` of the camera the model will see through
+            (default: LINEMOD's), with ``image_size`` ``[W, H]`` (default 640 x 480).
+        distance: dataset "mesh": ``[min, max]`` depth of the objects in mm (default: where the
+            largest object spans 15-50 % of the image's shorter side).
+        backgrounds: dataset "mesh": a folder of photographs to render over (None: procedural).
+        decoder: efficientnet-lite0's decoder settings (``kdfvote.model.DEFAULT_DECODER``).
         field: "distance" (KDFNet's fields, soft-L1) or "direction" (PVNet's unit vectors,
             smooth-L1 over the object's pixels), ``kdfvote.model.FIELDS``.
         crop: "object" (``crop_around``: the object's box scaled to ``input_size``) or "window"
             (``random_window``: an ``input_size`` window at the scene's own pixel scale, for a
             network that then runs on whole scenes larger than its training crops).
         backbone: ResNet encoder, one of ``kdfvote.model.BACKBONES``.
-        pretrained: local torchvision ResNet state dict or kdfvote checkpoint to start from.
+        pretrained: local torchvision ResNet state dict or kdfvote checkpoint to start from, or
+            "imagenet" (efficientnet-lite0: the weights of the ``[efficientnet]`` extra).
         input_size: side of the square training crops in pixels.
         r: r of t = log(D / r); None gives ``kdf.radius_for_size(input_size, input_size)``.
         epochs: passes over the data (used when ``max_steps`` is None).
@@ -101,6 +116,14 @@ class TrainConfig:
     obj_id: int | None = None
     fps_keypoints: int = 8
     scene_size: int | None = None
+    meshes: list[str] | None = None
+    mesh_unit: str = "auto"
+    obj_ids: list[int] | None = None
+    camera: list[float] | None = None
+    image_size: list[int] | None = None
+    distance: list[float] | None = None
+    backgrounds: str | None = None
+    decoder: dict[str, Any] | None = None
     field: str = "distance"
     crop: str = "object"
     backbone: str = "resnet18"
@@ -217,7 +240,7 @@ def check_config(c: TrainConfig, *, need_data: bool = True) -> None:
 def _check_data(c: TrainConfig, need_data: bool) -> None:
     if not isinstance(c.out_dir, (str, os.PathLike)) or not os.fspath(c.out_dir):
         raise ValueError(f"out_dir: expected a folder path, got {c.out_dir!r}")
-    _want_choice(c, "dataset", ("toy", "bop"))
+    _want_choice(c, "dataset", ("toy", "bop", "mesh"))
     _want_int(c, "dataset_size", 1)
     if c.dataset == "bop" and need_data:
         if c.data_root is None or c.obj_id is None:
@@ -227,6 +250,45 @@ def _check_data(c: TrainConfig, need_data: bool) -> None:
     _want_int(c, "obj_id", 0, optional=True)
     _want_int(c, "fps_keypoints", 3)
     _want_int(c, "scene_size", 16, 16384, optional=True)
+    _check_mesh_data(c, need_data)
+
+
+def _real_list(c: TrainConfig, name: str, n: int) -> None:
+    v = getattr(c, name)
+    if v is None:
+        return
+    if not (isinstance(v, (list, tuple)) and len(v) == n and all(_is_real(x) for x in v)):
+        raise ValueError(f"{name}: expected {n} numbers, got {v!r}")
+    if not all(math.isfinite(float(x)) and float(x) > 0 for x in v):
+        raise ValueError(f"{name}: expected finite numbers > 0, got {v!r}")
+
+
+def _check_mesh_data(c: TrainConfig, need_data: bool) -> None:
+    _want_choice(c, "mesh_unit", ("auto", "mm", "cm", "m"))
+    _real_list(c, "camera", 4)
+    _real_list(c, "image_size", 2)
+    _real_list(c, "distance", 2)
+    if c.distance is not None and float(c.distance[0]) > float(c.distance[1]):
+        raise ValueError(f"distance: expected min <= max, got {c.distance!r}")
+    if c.obj_ids is not None and not (
+        isinstance(c.obj_ids, (list, tuple)) and all(_is_int(i) and i >= 0 for i in c.obj_ids)
+    ):
+        raise ValueError(f"obj_ids: expected a list of ints >= 0, got {c.obj_ids!r}")
+    if c.decoder is not None and not isinstance(c.decoder, dict):
+        raise ValueError(f"decoder: expected a dict of settings, got {c.decoder!r}")
+    if c.dataset != "mesh" or not need_data:
+        return
+    if not c.meshes or not isinstance(c.meshes, (list, tuple)):
+        raise ValueError("dataset 'mesh': give the meshes (--mesh obj.ply [--mesh other.ply])")
+    for m in c.meshes:
+        if not (isinstance(m, (str, os.PathLike)) and os.path.isfile(m)):
+            raise ValueError(f"meshes: no such file: {m!r}")
+        if not os.fspath(m).lower().endswith((".ply", ".obj")):
+            raise ValueError(f"meshes: expected .ply or .obj files, got {m!r}")
+    if c.obj_ids is not None and len(c.obj_ids) != len(c.meshes):
+        raise ValueError(f"obj_ids: expected one id per mesh ({len(c.meshes)}), got {c.obj_ids!r}")
+    if c.backgrounds is not None and not os.path.isdir(c.backgrounds):
+        raise ValueError(f"backgrounds: no such folder: {c.backgrounds!r}")
 
 
 def _check_model_and_optimiser(c: TrainConfig) -> None:
@@ -235,6 +297,13 @@ def _check_model_and_optimiser(c: TrainConfig) -> None:
     _want_choice(c, "backbone", tuple(BACKBONES))
     for name in ("pretrained", "resume"):
         v = getattr(c, name)
+        if name == "pretrained" and v == "imagenet":
+            if c.backbone != "efficientnet-lite0":
+                raise ValueError(
+                    "pretrained: 'imagenet' is for backbone 'efficientnet-lite0', "
+                    f"not {c.backbone!r}"
+                )
+            continue
         if v is not None and not (isinstance(v, (str, os.PathLike)) and os.path.isfile(v)):
             raise ValueError(f"{name}: no such file: {v!r}")
     _want_int(c, "input_size", 16, 16384)

@@ -111,9 +111,14 @@ class KDFTrainingSet(Dataset):
         h, w = self.input_size
         return h if h == w else (w, h)  # crop_around takes an int or (W, H)
 
-    def prepare(self, item: dict[str, Any], rng: np.random.Generator) -> dict[str, Any]:
-        """Crop / augment one item dict and build its tensors (see the class docstring)."""
+    def _cropped(self, item: dict[str, Any], rng: np.random.Generator) -> dict[str, Any]:
+        """The item at the input size: cropped (randomly when augmenting) and colour-jittered."""
         h, w = self.input_size
+        if "crop" in item and np.shape(item["image"])[:2] == (h, w):
+            # already a crop at the input size (ObjectCrops renders through the crop's camera)
+            if self.augment:
+                item["image"] = self._aug.photometric(item["image"], rng)
+            return item
         box = item.get("bbox")
         if not np.any(item["mask"]) and (box is None or min(np.ravel(box)[2:4]) <= 0):
             # no object in view: crop around the whole image (the fields are still defined)
@@ -127,6 +132,12 @@ class KDFTrainingSet(Dataset):
             item["image"] = self._aug.photometric(item["image"], rng)
         elif np.shape(item["image"])[:2] != (h, w):
             item = self._aug.crop_around(item, self._out_size(), None)
+        return item
+
+    def prepare(self, item: dict[str, Any], rng: np.random.Generator) -> dict[str, Any]:
+        """Crop / augment one item dict and build its tensors (see the class docstring)."""
+        h, w = self.input_size
+        item = self._cropped(item, rng)
         image = np.asarray(item["image"])
         if image.shape != (h, w, 3) or image.dtype != np.uint8:
             raise ValueError(
@@ -140,12 +151,16 @@ class KDFTrainingSet(Dataset):
         else:
             target = _kdf.encode(_kdf.field(kp, h, w), self.r)
         mask = np.asarray(item["mask"]) != 0
-        return {
+        out = {
             "image": torch.from_numpy(np.ascontiguousarray(image.transpose(2, 0, 1))).float() / 255,
             "kdf": torch.from_numpy(target),
             "mask": torch.from_numpy(mask.astype(np.float32)),
             "keypoints": torch.from_numpy(kp.astype(np.float32)),
         }
+        if "seg" in item:  # several objects: which one, and the segmentation over the classes
+            out["seg"] = torch.from_numpy(np.asarray(item["seg"], dtype=np.int64))
+            out["obj_index"] = int(item["obj_index"])
+        return out
 
     def __getitem__(self, key: int | tuple[int, int]) -> dict[str, Any]:
         epoch, index = key if isinstance(key, tuple) else (self.epoch, key)
@@ -222,4 +237,8 @@ def make_source(config: TrainConfig) -> Source:
         return SynthDataset(
             bop, config.obj_id, config.dataset_size, keypoints_3d=kp3d, seed=config.seed
         )
-    raise ValueError(f"dataset: expected 'toy' or 'bop', got {config.dataset!r}")
+    if config.dataset == "mesh":
+        from .mesh_source import mesh_source
+
+        return mesh_source(config)
+    raise ValueError(f"dataset: expected 'toy', 'bop' or 'mesh', got {config.dataset!r}")

@@ -37,6 +37,7 @@ from ..losses import (
     distance_limited_kdf_loss,
     kdf_loss,
     mask_loss,
+    segmentation_loss,
     symmetric_kdf_loss,
 )
 from ..model import KDFNet, cpu_bf16
@@ -192,7 +193,7 @@ def _setup(config: TrainConfig, source: Source | None) -> _Run:
     default_name = None
     if source is None:
         source = make_source(config)
-        default_name = "swab" if config.dataset == "toy" else f"obj_{config.obj_id:06d}"
+        default_name = {"toy": "swab", "bop": f"obj_{config.obj_id or 0:06d}"}.get(config.dataset)
     r = (
         _kdf.radius_for_size(config.input_size, config.input_size)
         if config.r is None
@@ -221,7 +222,10 @@ def _setup(config: TrainConfig, source: Source | None) -> _Run:
         else getattr(source, "symmetry_perms", None),
         k,
     )
-    model, optimizer, scheduler = _model_and_optimiser(config, k, r, total_steps, device)
+    obj_ids = getattr(source, "obj_ids", None)
+    model, optimizer, scheduler = _model_and_optimiser(
+        config, k, r, total_steps, device, obj_ids if obj_ids and len(obj_ids) > 1 else None
+    )
     use_amp = config.amp and device.type == "cuda"
     # bf16 needs no loss scaling (float32's exponent range); only where the CPU computes it natively
     use_bf16 = config.amp and device.type == "cpu" and cpu_bf16()
@@ -252,11 +256,25 @@ def _setup(config: TrainConfig, source: Source | None) -> _Run:
 
 
 def _model_and_optimiser(
-    config: TrainConfig, k: int, r: float, total_steps: int, device: torch.device
+    config: TrainConfig,
+    k: int,
+    r: float,
+    total_steps: int,
+    device: torch.device,
+    obj_ids: list[int] | None = None,
 ) -> tuple[KDFNet, torch.optim.Optimizer, torch.optim.lr_scheduler.LRScheduler]:
     # channels-last: oneDNN (CPU) and cuDNN (tensor cores) convolutions are faster in NHWC
     pretrained = None if config.resume else config.pretrained  # resuming loads its own weights
-    model = KDFNet(k, config.backbone, pretrained, r=r, field=config.field).to(device)
+    model = KDFNet(
+        k,
+        config.backbone,
+        pretrained,
+        r=r,
+        field=config.field,
+        num_objects=len(obj_ids) if obj_ids else 1,
+        obj_ids=obj_ids,
+        decoder=config.decoder,
+    ).to(device)
     model = model.to(memory_format=torch.channels_last)
     optimizer = torch.optim.AdamW(_param_groups(model, config.weight_decay), lr=config.lr)
     # a plain lambda: LambdaLR's state dict (in the checkpoint) then holds no callable's state
@@ -423,10 +441,14 @@ def _step(
     target = batch["kdf"].to(device, non_blocking=True)
     mask = batch["mask"].to(device, non_blocking=True)
     assert run.net is not None
+    objects = batch.get("obj_index")
     with torch.autocast(**run.autocast):
-        out = run.net(image)
+        out = run.net(image) if objects is None else run.net(image, objects.to(device))
     l_kdf = _field_loss(run, out, target, mask)
-    l_mask = mask_loss(out["mask"].float(), mask, dice_weight=config.dice_weight)
+    if objects is None:
+        l_mask = mask_loss(out["mask"].float(), mask, dice_weight=config.dice_weight)
+    else:  # several objects: cross-entropy over the classes
+        l_mask = segmentation_loss(out["mask"].float(), batch["seg"].to(device))
     loss = l_kdf + config.mask_weight * l_mask
     lr = _backward(run, loss, step, on_backward)
     # every rank's slice has the same size
