@@ -221,6 +221,7 @@ fn count_range_pair_on(
 /// below 2^16. One horizontal sum per hypothesis instead of two: for a preemptive block of 64
 /// voters the sums were a third of the work.
 const PACKED_MAX: usize = 0xFFF0;
+const _: () = assert!(PACKED_MAX.is_multiple_of(LANES) && PACKED_MAX < 1 << 16);
 
 /// The end of `range` rounded up to a whole SIMD step, after checking that the range is a
 /// block of whole steps (a range may end inside a step only where the rest is padding, which
@@ -381,8 +382,8 @@ mod x86 {
                 let mut i = part;
                 while i < part_end {
                     // SAFETY: i + LANES <= part_end <= n: i and part are multiples of LANES
-                    // (so is PACKED_MAX), and so is n, the length of each of the six slices
-                    // (all from `steps` over the same range).
+                    // (so is PACKED_MAX, asserted at compile time), and so is n, the length of
+                    // each of the six slices (all from `steps` over the same range).
                     let (x, y, lo_l, hi_l, lo_t, hi_t) = unsafe {
                         (
                             _mm512_loadu_ps(x.as_ptr().add(i)),
