@@ -178,3 +178,89 @@ class TestSamplingParity:
     def test_voters_without_replacement(self):
         v = sampling.sample_voters(np.arange(1000), 999, seed=5, task=2)
         assert len(np.unique(v)) == 999
+
+
+class TestTwinsCoerceNothing:
+    """Issue 20 §4: the low-level twins refuse what numpy would coerce (float triplets
+    truncated, complex numbers losing their imaginary part, None turned into NaN, bools taken
+    as 0 / 1) and distances that are negative or not finite."""
+
+    PTS = np.array([[0.0, 0.0], [4.0, 0.0], [0.0, 3.0]])
+    R = np.array([2.0, 3.0, 2.5])
+    TRIP = np.array([[0, 1, 2]])
+
+    @pytest.mark.parametrize("twin", [_core.hypotheses, reference.hypotheses])
+    @pytest.mark.parametrize(
+        "triplets",
+        [
+            np.array([[0.0, 1.0, 2.0]]),  # whole floats: still not indices
+            np.array([[0.9, 1.2, 2.7]]),  # numpy would truncate these to [0, 1, 2]
+            np.array([[0, 1, 2]], dtype=object),
+            np.array([[0, 1, 2]], dtype=complex),
+            np.array([[True, False, True]]),
+            [[0, 1, None]],
+            [[0, 1, 2.5]],
+        ],
+    )
+    def test_triplets_must_be_integers(self, twin, triplets):
+        with pytest.raises(TypeError, match="^triplets: expected an array-like of integers"):
+            twin(self.PTS, self.R, triplets)
+
+    @pytest.mark.parametrize("twin", [_core.hypotheses, reference.hypotheses])
+    def test_integer_dtypes_of_every_width_are_fine(self, twin):
+        want = reference.hypotheses(self.PTS, self.R, self.TRIP)
+        for dtype in (np.int8, np.uint16, np.int32, np.uint64):
+            np.testing.assert_allclose(twin(self.PTS, self.R, self.TRIP.astype(dtype)), want)
+        np.testing.assert_allclose(twin(self.PTS.astype(int), self.R, [[0, 1, 2]]), want)
+
+    @pytest.mark.parametrize("twin", ["hypotheses", "score"])
+    @pytest.mark.parametrize("module", [_core, reference])
+    @pytest.mark.parametrize("which", ["points", "radii"])
+    @pytest.mark.parametrize(
+        "change",
+        [
+            lambda a: a.astype(complex),
+            lambda a: a.astype(object),
+            lambda a: a > 1,
+            lambda a: np.where(a == a.flat[0], None, a),
+        ],
+        ids=["complex", "object", "bool", "None"],
+    )
+    def test_real_arrays_must_be_real_numbers(self, twin, module, which, change):
+        args = {"points": self.PTS, "radii": self.R}
+        args[which] = change(args[which])
+        call = getattr(module, twin)
+        with pytest.raises(TypeError, match=f"^{which}: expected an array-like of real numbers"):
+            if twin == "hypotheses":
+                call(args["points"], args["radii"], self.TRIP)
+            else:
+                call(np.zeros((2, 2)), args["points"], args["radii"], 0.4)
+
+    @pytest.mark.parametrize("module", [_core, reference])
+    def test_hyps_must_be_real_numbers(self, module):
+        for bad in (np.zeros((2, 2), complex), np.zeros((2, 2), object), np.zeros((2, 2), bool)):
+            with pytest.raises(TypeError, match="^hyps: expected"):
+                module.score(bad, self.PTS, self.R, 0.4)
+
+    @pytest.mark.parametrize("module", [_core, reference])
+    @pytest.mark.parametrize("bad", [-1.0, -1e-12, np.nan, np.inf])
+    def test_distances_must_be_finite_and_not_negative(self, module, bad):
+        r = self.R.copy()
+        r[1] = bad
+        with pytest.raises(ValueError, match=r"^radii: expected finite distances >= 0.* index 1"):
+            module.hypotheses(self.PTS, r, self.TRIP)
+        with pytest.raises(ValueError, match=r"^radii: expected finite distances >= 0.* index 1"):
+            module.score(np.zeros((1, 2)), self.PTS, r, 0.4)
+        r[1] = 0.0  # a voter on its keypoint
+        assert module.hypotheses(self.PTS, r, self.TRIP).shape == (3, 2)
+
+    @pytest.mark.parametrize("module", [_core, reference])
+    @pytest.mark.parametrize("bad", [True, np.bool_(True), 0.4j, np.complex128(0.4), None, "0.4"])
+    def test_threshold_must_be_a_real_number(self, module, bad):
+        with pytest.raises(TypeError, match="^threshold"):
+            module.score(np.zeros((1, 2)), self.PTS, self.R, bad)
+
+    @pytest.mark.parametrize("bad", [True, 2.0, 1j, "2"])
+    def test_num_threads_must_be_an_integer(self, bad):
+        with pytest.raises(TypeError, match="^num_threads"):
+            _core.score(np.zeros((1, 2)), self.PTS, self.R, 0.4, num_threads=bad)

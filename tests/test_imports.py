@@ -110,8 +110,9 @@ def test_package_has_no_import_cycle():
 
 def test_vote_leaf_imports_only_the_checks():
     graph = import_graph()
-    assert graph["kdfvote.voting._inputs"] <= {"kdfvote._checks"}
+    assert graph["kdfvote.voting._inputs"] <= {"kdfvote._checks", "kdfvote.voting.defaults"}
     assert graph["kdfvote._checks"] == set()
+    assert graph["kdfvote.voting.defaults"] == set()
 
 
 def test_backends_never_import_the_dispatcher():

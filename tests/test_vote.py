@@ -234,3 +234,167 @@ class TestVoteExceptions:
         kdf, mask = scene
         with pytest.raises(ValueError, match="mask 1 is empty"):
             kdfvote.vote(np.stack([kdf, kdf]), np.stack([mask, np.zeros_like(mask)]))
+
+
+class TestNothingIsCoerced:
+    """Issue 20 §4: integers given as floats, bools, complex numbers, None or objects are refused
+    (not truncated, not turned into NaN) at every entry point of the vote."""
+
+    BAD_INTEGERS = [4096.0, np.float64(8), True, np.bool_(True), 8 + 0j, "8", np.array([8])]
+
+    @pytest.mark.parametrize("name", ["n_voters", "n_triplets", "seed", "num_threads"])
+    @pytest.mark.parametrize("backend", ["native", "reference"])
+    def test_integer_settings(self, scene, name, backend):
+        kdf, mask = scene
+        bad_values = self.BAD_INTEGERS + ([] if name == "num_threads" else [None])
+        for bad in bad_values:
+            with pytest.raises(TypeError, match=f"^{name}: expected"):
+                kdfvote.vote(kdf, mask, backend=backend, **{name: bad})
+        kdfvote.vote(kdf, mask, backend=backend, **{name: np.int32(4)})  # NumPy integers are fine
+
+    @pytest.mark.parametrize("name", ["threshold", "max_distance"])
+    def test_real_settings(self, scene, name):
+        kdf, mask = scene
+        for bad in (True, 0.4 + 0j, np.complex128(0.4), "0.4", np.array([0.4])):
+            with pytest.raises(TypeError, match=f"^{name}"):
+                kdfvote.vote(kdf, mask, **{name: bad})
+
+    @pytest.mark.parametrize("dtype", [np.complex64, object])
+    def test_fields_and_masks_of_other_kinds(self, scene, dtype):
+        kdf, mask = scene
+        with pytest.raises(TypeError, match="^kdf"):
+            kdfvote.vote(kdf.astype(dtype), mask)
+        with pytest.raises(TypeError, match="^mask"):
+            kdfvote.vote(kdf, mask.astype(dtype))
+        with pytest.raises(TypeError, match="^kdf"):
+            kdfvote.vote(np.where(kdf > 1, kdf, None), mask)  # None in a field: object dtype
+
+    def test_the_core_vote_itself(self, scene):
+        from kdfvote import _core
+
+        kdf, mask = scene
+        k = np.ascontiguousarray(kdf[None], np.float32)
+        m = np.ascontiguousarray(mask[None], np.uint8)
+        ok = dict(
+            n_voters=64,
+            n_triplets=8,
+            threshold=0.4,
+            max_distance=None,
+            refine="none",
+            seed=0,
+            num_threads=None,
+        )
+        assert _core.vote(k, m, **ok)[0].shape == (1, 3, 2)
+        for name in ("n_voters", "n_triplets", "seed", "num_threads"):
+            for bad in (64.0, True, np.bool_(False), 1j):
+                with pytest.raises(TypeError, match=f"^{name}: expected"):
+                    _core.vote(k, m, **{**ok, name: bad})
+        for name in ("threshold", "max_distance"):
+            for bad in (True, 0.4j, np.complex128(0.4), "0.4"):
+                with pytest.raises(TypeError, match=f"^{name}: expected a real number"):
+                    _core.vote(k, m, **{**ok, name: bad})
+        with pytest.raises(ValueError, match="^seed: expected an integer >= 0"):
+            _core.vote(k, m, **{**ok, "seed": -1})
+
+    def test_the_core_direction_vote(self):
+        from kdfvote import _core
+        from kdfvote.voting.direction import direction_field, direction_vote
+
+        d = direction_field(np.array([[5.0, 6.0]]), 16, 16)[None]
+        m = np.ones((1, 16, 16), np.uint8)
+        ok = dict(n_voters=64, n_hypotheses=16, cos_threshold=0.99, seed=0, num_threads=None)
+        assert _core.direction_vote(d, m, **ok)[0].shape == (1, 1, 2)
+        for name in ("n_voters", "n_hypotheses", "seed", "num_threads"):
+            for bad in (16.0, True, 1j):
+                with pytest.raises(TypeError, match=f"^{name}: expected"):
+                    _core.direction_vote(d, m, **{**ok, name: bad})
+                with pytest.raises(TypeError, match=f"^{name}: expected"):
+                    direction_vote(d[0], m[0], **{name: bad})
+        for bad in (True, 0.99j):
+            with pytest.raises(TypeError, match="^cos_threshold"):
+                _core.direction_vote(d, m, **{**ok, "cos_threshold": bad})
+            with pytest.raises(TypeError, match="^cos_threshold"):
+                direction_vote(d[0], m[0], cos_threshold=bad)
+
+
+class TestTransposedFields:
+    def test_channels_last_is_named(self, scene):
+        kdf, mask = scene
+        with pytest.raises(
+            ValueError, match=r"looks transposed.*\(H, W, K\).*transpose\(2, 0, 1\)"
+        ):
+            kdfvote.vote(kdf.transpose(1, 2, 0), mask)
+        with pytest.raises(ValueError, match=r"looks transposed.*transpose\(0, 3, 1, 2\)"):
+            kdfvote.vote(kdf.transpose(1, 2, 0)[None], mask[None])
+        with pytest.raises(ValueError, match=r"^mask: expected shape") as e:
+            kdfvote.vote(kdf, mask[:-1])  # a plain mismatch says nothing of transposing
+        assert "transposed" not in str(e.value)
+        r = kdfvote.vote(np.ascontiguousarray(kdf.transpose(1, 2, 0).transpose(2, 0, 1)), mask)
+        np.testing.assert_allclose(r.keypoints, kdfvote.vote(kdf, mask).keypoints)
+
+
+class TestDefaults:
+    def test_written_once_and_equal_to_the_core(self):
+        import inspect
+
+        from kdfvote import _core
+        from kdfvote.voting import defaults
+        from kdfvote.voting.direction import direction_vote
+        from kdfvote.voting.reference import vote as reference_vote  # noqa: F401
+
+        assert _core.VOTE_DEFAULTS == {
+            "n_voters": defaults.N_VOTERS,
+            "n_triplets": defaults.N_TRIPLETS,
+            "threshold": defaults.THRESHOLD,
+            "seed": defaults.SEED,
+        }
+        assert (_core.MAX_TRIPLETS, _core.MAX_THREADS) == (
+            defaults.MAX_TRIPLETS,
+            defaults.MAX_THREADS,
+        )
+        want = {
+            "n_voters": defaults.N_VOTERS,
+            "n_triplets": defaults.N_TRIPLETS,
+            "threshold": defaults.THRESHOLD,
+            "seed": defaults.SEED,
+        }
+        for fn in (kdfvote.vote, prepare_inputs):
+            params = inspect.signature(fn).parameters
+            assert {k: params[k].default for k in want} == want, fn
+        params = inspect.signature(direction_vote).parameters
+        assert params["n_hypotheses"].default == defaults.N_HYPOTHESES
+        assert params["cos_threshold"].default == defaults.COS_THRESHOLD
+
+    def test_no_default_is_written_out_again(self):
+        """No signature or dataclass field in the package gives a vote setting a literal
+        number: they read kdfvote.voting.defaults."""
+        import ast
+        from pathlib import Path
+
+        names = {"n_voters", "n_triplets", "n_hypotheses", "cos_threshold", "threshold"}
+        root = Path(kdfvote.__file__).parent
+        found = []
+        for path in sorted(root.rglob("*.py")):
+            if path.name == "defaults.py":
+                continue
+            for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+                pairs = []
+                if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                    a = node.args
+                    pos = a.posonlyargs + a.args
+                    pairs += list(zip(pos[len(pos) - len(a.defaults) :], a.defaults, strict=True))
+                    pairs += [(k, d) for k, d in zip(a.kwonlyargs, a.kw_defaults, strict=True) if d]
+                    pairs = [(arg.arg, d) for arg, d in pairs]
+                elif isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name):
+                    if node.value is not None:
+                        pairs.append((node.target.id, node.value))
+                for name, value in pairs:
+                    if (
+                        name in names
+                        and isinstance(value, ast.Constant)
+                        and value.value in (4096, 1024, 0.4, 0.99)
+                    ):
+                        found.append(
+                            f"{path.relative_to(root)}:{value.lineno} {name}={value.value}"
+                        )
+        assert found == []

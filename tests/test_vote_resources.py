@@ -94,3 +94,45 @@ class TestMemory:
         )
         assert out.returncode == 0, out.stderr
         assert out.stdout.split("\n")[:2] == ["memory error", "(1,)"]
+
+    @pytest.mark.parametrize(
+        "call, arg",
+        [
+            # the direction vote's hypotheses and their scores grow with n_hypotheses
+            (
+                "direction_vote(np.ones((1, 2, 16, 16), np.float32), mask, "
+                "n_hypotheses=2**24, num_threads=1)",
+                "n_hypotheses",
+            ),
+            # the low-level twin's copies of the triplets and its 3N hypotheses grow with N
+            ("_core.hypotheses(P, R, T)", "triplets"),
+        ],
+        ids=["direction_vote", "core_hypotheses"],
+    )
+    def test_other_large_buffers_are_memory_errors(self, call, arg):
+        out = _run(
+            f"""
+            import resource, numpy as np, kdfvote
+            from kdfvote import _core
+            from kdfvote.voting.direction import direction_vote
+            mask = np.ones((16, 16), bool)
+            direction_vote(np.ones((1, 2, 16, 16), np.float32), mask)  # warm
+            P = np.random.default_rng(0).uniform(0, 10, (100, 2)); R = np.ones(100)
+            T = np.random.default_rng(0).integers(0, 100, (2**23, 3))  # 201 MB, before the limit
+            _core.hypotheses(P, R, T[:10])
+            used = int(open("/proc/self/statm").read().split()[0]) * resource.getpagesize()
+            for extra in (100, 400):  # MB left: the first buffer fails, or a later one
+                limit = used + extra * (1 << 20)
+                resource.setrlimit(resource.RLIMIT_AS, (limit, resource.RLIM_INFINITY))
+                try:
+                    {call}
+                    print("no error")
+                except MemoryError as e:
+                    assert "{arg}" in str(e), e
+                    print("memory error")
+            resource.setrlimit(resource.RLIMIT_AS, (resource.RLIM_INFINITY,) * 2)
+            print(_core.hypotheses(P, R, T[:10]).shape)
+            """
+        )
+        assert out.returncode == 0, out.stderr[-2000:]
+        assert out.stdout.split("\n")[:3] == ["memory error", "memory error", "(30, 2)"]

@@ -5,6 +5,9 @@ import numpy.typing as npt
 
 __all__ = [
     "__version__",
+    "VOTE_DEFAULTS",
+    "MAX_TRIPLETS",
+    "MAX_THREADS",
     "hypotheses",
     "score",
     "vote",
@@ -15,6 +18,12 @@ __all__ = [
 ]
 
 __version__: str
+
+# VoteParams::default() of the core (n_voters, n_triplets, threshold, seed) and its limits;
+# kdfvote.voting.defaults holds the same numbers (tested).
+VOTE_DEFAULTS: dict[str, int | float]
+MAX_TRIPLETS: int
+MAX_THREADS: int
 
 def hypotheses(
     points: npt.ArrayLike,

@@ -7,7 +7,8 @@ Modules, and the one way their imports point (each imports only those below it):
   :mod:`.reference` (plain NumPy, the oracle), :mod:`.direction` (PVNet's direction vote, the
   baseline): the backends. They never import the dispatcher.
 - :mod:`.sampling`: voters and triplets, draw for draw as the Rust core draws them.
-- :mod:`._inputs`: the leaf: ``VoteResult``, the validated inputs and their checks (NumPy only).
+- :mod:`._inputs`: ``VoteResult``, the validated inputs and their checks (NumPy only).
+- :mod:`.defaults`: the leaf: the votes' default settings and limits, written once.
 
 The torch backend and the reference load only when asked for.
 """

@@ -14,6 +14,8 @@ from typing import Any, Literal
 import numpy as np
 
 from .._checks import _as_numpy, _check_int, _check_numeric, _check_positive, _mask_u8
+from . import defaults
+from .defaults import MAX_THREADS, MAX_TRIPLETS
 
 __all__ = [
     "MAX_THREADS",
@@ -27,12 +29,6 @@ __all__ = [
 
 Backend = Literal["auto", "native", "torch", "reference"]
 Strategy = Literal["exhaustive", "preemptive"]
-
-#: Most triplets per keypoint (as in the core): 2**24 already need ~1 GB per keypoint.
-MAX_TRIPLETS = 1 << 24
-
-#: Most threads one call may ask for (as ``MAX_THREADS`` in the core's parallel.rs).
-MAX_THREADS = 256
 
 STRATEGIES = ("exhaustive", "preemptive")
 
@@ -105,12 +101,12 @@ def prepare_inputs(
     kdf: Any,
     mask: Any,
     *,
-    n_voters: int = 4096,
-    n_triplets: int = 1024,
-    threshold: float = 0.4,
+    n_voters: int = defaults.N_VOTERS,
+    n_triplets: int = defaults.N_TRIPLETS,
+    threshold: float = defaults.THRESHOLD,
     max_distance: float | None = None,
     refine: bool | Refinement = False,
-    seed: int = 0,
+    seed: int = defaults.SEED,
     num_threads: int | None = None,
     strategy: Strategy = "exhaustive",
     check_values: bool = False,
@@ -123,7 +119,9 @@ def prepare_inputs(
     n_voters = _check_int("n_voters", n_voters, 3)
     n_triplets = _check_int("n_triplets", n_triplets, 1)
     if n_triplets > MAX_TRIPLETS:
-        raise ValueError(f"n_triplets: expected an integer in [1, 2**24], got {n_triplets}")
+        raise ValueError(
+            f"n_triplets: expected an integer in [1, {MAX_TRIPLETS}], got {n_triplets}"
+        )
     threshold = _check_positive("threshold", threshold)  # type: ignore[assignment]
     max_distance = _check_positive("max_distance", max_distance, allow_none=True)
     seed = _check_int("seed", seed, 0)
@@ -151,6 +149,13 @@ def prepare_inputs(
         raise ValueError(f"mask: expected shape {want} for kdf of shape {k.shape}, got {m.shape}")
     if not batched:
         k, m = k[None], m[None]
+    if m.shape != (k.shape[0], k.shape[2], k.shape[3]) and m.shape[1:] == k.shape[1:3]:
+        given, fix = (k.shape, "(0, 3, 1, 2)") if batched else (k.shape[1:], "(2, 0, 1)")
+        raise ValueError(
+            f"kdf: expected shape {'(B, K, H, W)' if batched else '(K, H, W)'} with the mask's "
+            f"(H, W) = {m.shape[1:]} last, got {given}: it looks transposed (channels last, "
+            f"{'(B, H, W, K)' if batched else '(H, W, K)'}); pass kdf.transpose{fix}"
+        )
     if m.shape != (k.shape[0], k.shape[2], k.shape[3]):
         raise ValueError(
             f"mask: expected shape {(k.shape[0],) + k.shape[2:]} to match kdf {k.shape}, "

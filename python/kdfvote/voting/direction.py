@@ -13,6 +13,7 @@ import numpy as np
 
 from .. import _core
 from .._checks import _as_numpy, _check_int, _check_numeric, _mask_u8
+from . import defaults
 from ._inputs import VoteResult
 
 __all__ = ["direction_field", "direction_vote"]
@@ -34,10 +35,10 @@ def direction_vote(
     directions: Any,
     mask: Any,
     *,
-    n_voters: int = 4096,
-    n_hypotheses: int = 1024,
-    cos_threshold: float = 0.99,
-    seed: int = 0,
+    n_voters: int = defaults.N_VOTERS,
+    n_hypotheses: int = defaults.N_HYPOTHESES,
+    cos_threshold: float = defaults.COS_THRESHOLD,
+    seed: int = defaults.SEED,
     num_threads: int | None = None,
     refine: bool = False,
 ) -> VoteResult:

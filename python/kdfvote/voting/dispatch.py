@@ -12,6 +12,7 @@ from __future__ import annotations
 from typing import Any
 
 from .._checks import _is_torch
+from . import defaults
 from ._inputs import Backend, Refinement, Strategy, VoteResult
 from .native import vote_native
 
@@ -22,12 +23,12 @@ def vote(
     kdf: Any,
     mask: Any,
     *,
-    n_voters: int = 4096,
-    n_triplets: int = 1024,
-    threshold: float = 0.4,
+    n_voters: int = defaults.N_VOTERS,
+    n_triplets: int = defaults.N_TRIPLETS,
+    threshold: float = defaults.THRESHOLD,
     max_distance: float | None = None,
     refine: bool | Refinement = False,
-    seed: int = 0,
+    seed: int = defaults.SEED,
     num_threads: int | None = None,
     backend: Backend = "auto",
     strategy: Strategy = "exhaustive",

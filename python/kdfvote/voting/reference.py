@@ -81,19 +81,38 @@ def _circle_residual(h: np.ndarray, c: np.ndarray, r: np.ndarray) -> np.ndarray:
 
 
 def _as(x, dtype, name: str) -> np.ndarray:
-    """``np.asarray(x, dtype)``, with numpy's conversion errors naming the argument."""
+    """``x`` as a ``dtype`` (float64 or int64) array, converting nothing that numpy would coerce:
+    an int64 argument takes integer data only (numpy would truncate floats), a float64 one
+    integers and floats (not complex numbers, bools, strings or objects, whose ``None`` numpy
+    turns into NaN). Errors name the argument, as the native twins' do."""
+    integer = np.dtype(dtype).kind == "i"
+    what = "integers" if integer else "real numbers"
     try:
-        return np.asarray(x, dtype=dtype)
+        raw = np.asarray(x)
     except (TypeError, ValueError, OverflowError) as e:
-        raise TypeError(f"{name}: expected an array-like of real numbers ({e})") from None
+        raise TypeError(f"{name}: expected an array-like of {what} ({e})") from None
+    if raw.dtype.kind not in ("iu" if integer else "iuf"):
+        raise TypeError(f"{name}: expected an array-like of {what}, got dtype {raw.dtype}")
+    return raw.astype(dtype, copy=False)
+
+
+def _distances(radii: np.ndarray, name: str = "radii") -> np.ndarray:
+    """``radii`` unchanged, or a ValueError naming the first distance that is not finite and >= 0
+    (as ``_core``'s twins)."""
+    bad = ~(np.isfinite(radii) & (radii >= 0))
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        raise ValueError(f"{name}: expected finite distances >= 0, found {radii[i]} at index {i}")
+    return radii
 
 
 def hypotheses(points: np.ndarray, radii: np.ndarray, triplets: np.ndarray) -> np.ndarray:
     """Three keypoint hypotheses per triplet of voters.
 
     Args:
-        points: (P, 2) voter pixels (x, y). radii: (P,) their distances.
-        triplets: (N, 3) integer indices into points.
+        points: (P, 2) voter pixels (x, y). radii: (P,) their distances, finite and >= 0.
+        triplets: (N, 3) integer indices into points (an integer dtype: floats are refused,
+            not truncated).
 
     Returns:
         (3N, 2) float64; hypothesis 3t + j is pair j of triplet t, the intersection closer to the
@@ -108,6 +127,7 @@ def hypotheses(points: np.ndarray, radii: np.ndarray, triplets: np.ndarray) -> n
         raise ValueError(
             f"radii: expected shape ({len(points)},) to match points, got {radii.shape}"
         )
+    _distances(radii)
     if triplets.ndim != 2 or triplets.shape[1] != 3:
         raise ValueError(f"triplets: expected shape (N, 3), got {triplets.shape}")
     if triplets.size and (triplets.min() < 0 or triplets.max() >= len(points)):
@@ -128,7 +148,7 @@ def score(hyps: np.ndarray, points: np.ndarray, radii: np.ndarray, threshold: fl
     """Inlier count of each hypothesis: voters p with | ||h - p|| - D_p | < threshold.
 
     Args:
-        hyps: (M, 2). points: (P, 2). radii: (P,). threshold: > 0 pixels.
+        hyps: (M, 2). points: (P, 2). radii: (P,), finite and >= 0. threshold: > 0 pixels.
 
     Returns:
         (M,) int64; 0 for a NaN hypothesis.
@@ -150,6 +170,7 @@ def score(hyps: np.ndarray, points: np.ndarray, radii: np.ndarray, threshold: fl
         raise ValueError(
             f"radii: expected shape ({len(points)},) to match points, got {radii.shape}"
         )
+    _distances(radii)
     out = np.empty(len(hyps), dtype=np.int64)
     for start in range(0, len(hyps), 256):  # chunks bound the (chunk, P) temporaries
         h = hyps[start : start + 256, None, :]

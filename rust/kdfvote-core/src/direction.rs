@@ -5,6 +5,7 @@
 //! It shares the distance vote's voters (same stream, same mask handling) so the two can be
 //! compared on the same pixels.
 
+use crate::alloc::try_vec;
 use crate::error::VoteError;
 use crate::input::{first_invalid, object_pixels, FieldShape, KeypointVote, MAX_TRIPLETS};
 use crate::rng::{sample_without_replacement, Purpose, Stream};
@@ -199,21 +200,21 @@ pub fn direction_vote(
         });
     }
     let object = object_pixels(mask, shape)?;
-    Ok((0..shape.batch * shape.keypoints)
+    (0..shape.batch * shape.keypoints)
         .into_par_iter()
-        .map(|task| {
+        .map(|task| -> Result<KeypointVote, VoteError> {
             let field = &directions[task * 2 * hw..(task + 1) * 2 * hw];
             let mut voters = object[task / shape.keypoints].clone();
             let stream = Stream::new(params.seed, task as u64, Purpose::Voters);
             sample_without_replacement(&mut voters, params.n_voters, &stream);
             let n = voters.len();
             if n < 2 {
-                return KeypointVote {
+                return Ok(KeypointVote {
                     keypoint: [f64::NAN; 2],
                     score: 0,
                     n_voters: n as i64,
                     covariance: params.refine.then_some([[f64::NAN; 2]; 2]),
-                };
+                });
             }
             let w = shape.width;
             let points: Vec<Point> = voters
@@ -229,21 +230,20 @@ pub fn direction_vote(
                 })
                 .collect();
             let pairs = Stream::new(params.seed, task as u64, Purpose::Pairs);
-            let hyps: Vec<Point> = (0..params.n_hypotheses as u64)
-                .map(|i| {
-                    let a = pairs.below(2 * i, n as u64) as usize;
-                    let mut b = pairs.below(2 * i + 1, n as u64 - 1) as usize;
-                    if b >= a {
-                        b += 1;
-                    }
-                    line_intersection(points[a], dirs[a], points[b], dirs[b])
-                        .unwrap_or([f64::NAN; 2])
-                })
-                .collect();
-            let scores: Vec<(i64, f64)> = hyps
-                .par_iter()
+            // n_hypotheses sizes these two: fallible, a MemoryError rather than an abort
+            let mut hyps: Vec<Point> = try_vec(params.n_hypotheses, "n_hypotheses")?;
+            hyps.extend((0..params.n_hypotheses as u64).map(|i| {
+                let a = pairs.below(2 * i, n as u64) as usize;
+                let mut b = pairs.below(2 * i + 1, n as u64 - 1) as usize;
+                if b >= a {
+                    b += 1;
+                }
+                line_intersection(points[a], dirs[a], points[b], dirs[b]).unwrap_or([f64::NAN; 2])
+            }));
+            let mut scores: Vec<(i64, f64)> = try_vec(hyps.len(), "n_hypotheses")?;
+            hyps.par_iter()
                 .map(|&h| score_hypothesis(h, &points, &dirs, params.cos_threshold))
-                .collect();
+                .collect_into_vec(&mut scores);
             let best = select_winner(&scores);
             let (mut keypoint, mut covariance) = (hyps[best], None);
             if params.refine && scores[best].0 > 0 {
@@ -258,14 +258,14 @@ pub fn direction_vote(
             } else if params.refine {
                 covariance = Some([[f64::NAN; 2]; 2]);
             }
-            KeypointVote {
+            Ok(KeypointVote {
                 keypoint,
                 score: scores[best].0,
                 n_voters: n as i64,
                 covariance,
-            }
+            })
         })
-        .collect())
+        .collect()
 }
 
 #[cfg(test)]

@@ -1,5 +1,6 @@
 //! Triplets of voters -> three keypoint hypotheses each (KDFNet, Sec. III-B).
 
+use crate::alloc::try_vec;
 use crate::circle::{pair_hypothesis, COINCIDENT_EPS};
 use crate::error::VoteError;
 use crate::Point;
@@ -172,7 +173,8 @@ pub fn hypotheses(
         });
     }
     let n = points.len();
-    let mut checked = Vec::with_capacity(triplets.len());
+    // the caller's triplets size these two: fallible, an error rather than an abort
+    let mut checked = try_vec(triplets.len(), "triplets")?;
     for t in triplets {
         let mut idx = [0usize; 3];
         for (slot, &i) in idx.iter_mut().zip(t) {
@@ -187,7 +189,7 @@ pub fn hypotheses(
         }
         checked.push(idx);
     }
-    let mut out = Vec::with_capacity(3 * triplets.len());
+    let mut out = try_vec(3 * triplets.len(), "triplets")?;
     extend_hypotheses(points, radii, checked.into_iter(), &mut out);
     Ok(out)
 }

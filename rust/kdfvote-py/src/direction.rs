@@ -1,5 +1,6 @@
 //! Binding of the PVNet-style direction vote (the baseline of the toy experiment).
 
+use crate::args;
 use crate::errors::run_detached;
 use kdfvote_core::direction::{direction_vote as vote_directions, DirectionParams};
 use kdfvote_core::FieldShape;
@@ -20,11 +21,11 @@ pub fn direction_vote<'py>(
     py: Python<'py>,
     directions: PyReadonlyArray5<'py, f32>,
     mask: PyReadonlyArray3<'py, u8>,
-    n_voters: usize,
-    n_hypotheses: usize,
-    cos_threshold: f64,
-    seed: u64,
-    num_threads: Option<usize>,
+    n_voters: &Bound<'py, PyAny>,
+    n_hypotheses: &Bound<'py, PyAny>,
+    cos_threshold: &Bound<'py, PyAny>,
+    seed: &Bound<'py, PyAny>,
+    num_threads: &Bound<'py, PyAny>,
     refine: bool,
 ) -> PyResult<(
     Bound<'py, PyArray3<f64>>,
@@ -32,6 +33,11 @@ pub fn direction_vote<'py>(
     Bound<'py, PyArray2<i64>>,
     Option<Bound<'py, PyArray4<f64>>>,
 )> {
+    let n_voters: usize = args::integer(n_voters, "n_voters")?;
+    let n_hypotheses: usize = args::integer(n_hypotheses, "n_hypotheses")?;
+    let cos_threshold = args::real(cos_threshold, "cos_threshold")?;
+    let seed: u64 = args::integer(seed, "seed")?;
+    let num_threads = args::threads(Some(num_threads))?;
     let s = directions.shape();
     if s[2] != 2 {
         return Err(PyValueError::new_err(format!(

@@ -18,7 +18,10 @@ use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 
 /// (N, 2) rows of any array-like (lists, other dtypes, any strides) as points.
-fn points_from(arr: &PyArrayLike2<'_, f64, AllowTypeChange>, arg: &str) -> PyResult<Vec<Point>> {
+fn points_from(
+    arr: &PyArrayLike2<'_, f64, AllowTypeChange>,
+    arg: &'static str,
+) -> PyResult<Vec<Point>> {
     let a = arr.as_array();
     if a.ncols() != 2 {
         return Err(PyValueError::new_err(format!(
@@ -27,7 +30,7 @@ fn points_from(arr: &PyArrayLike2<'_, f64, AllowTypeChange>, arg: &str) -> PyRes
             a.ncols()
         )));
     }
-    Ok(a.rows().into_iter().map(|r| [r[0], r[1]]).collect())
+    args::rows(arr, arg)
 }
 
 /// Three hypotheses per triplet: (P, 2) points, (P,) radii, (N, 3) triplets -> (3N, 2).
@@ -44,6 +47,7 @@ fn hypotheses<'py>(
     let triplets = args::array_like2::<i64>(triplets, "triplets", "(N, 3)")?;
     let pts = points_from(&points, "points")?;
     let r = radii.as_array().to_vec();
+    args::distances(&r, "radii")?;
     let t = triplets.as_array();
     if t.ncols() != 3 {
         return Err(PyValueError::new_err(format!(
@@ -52,13 +56,11 @@ fn hypotheses<'py>(
             t.ncols()
         )));
     }
-    let t: Vec<[i64; 3]> = t.rows().into_iter().map(|r| [r[0], r[1], r[2]]).collect();
+    let t: Vec<[i64; 3]> = args::rows(&triplets, "triplets")?;
     let hyps = py
         .detach(|| kdfvote_core::hypotheses::hypotheses(&pts, &r, &t))
         .map_err(CoreError::Vote)?;
-    let n = hyps.len();
-    let flat: Vec<f64> = hyps.into_iter().flatten().collect();
-    flat.into_pyarray(py).reshape([n, 2])
+    args::points_to_numpy(py, hyps, "triplets")
 }
 
 /// Inlier counts: (M, 2) hypotheses, (P, 2) points, (P,) radii -> (M,) int64.
@@ -80,6 +82,7 @@ fn score<'py>(
     let h = points_from(&hyps, "hyps")?;
     let pts = points_from(&points, "points")?;
     let r = radii.as_array().to_vec();
+    args::distances(&r, "radii")?;
     let out = run_detached(py, num_threads, || {
         kdfvote_core::score::score(&h, &pts, &r, threshold)
     })?;
@@ -102,15 +105,21 @@ fn vote<'py>(
     py: Python<'py>,
     kdf: PyReadonlyArray4<'py, f32>,
     mask: PyReadonlyArray3<'py, u8>,
-    n_voters: usize,
-    n_triplets: usize,
-    threshold: f64,
-    max_distance: Option<f64>,
+    n_voters: &Bound<'py, PyAny>,
+    n_triplets: &Bound<'py, PyAny>,
+    threshold: &Bound<'py, PyAny>,
+    max_distance: &Bound<'py, PyAny>,
     refine: &str,
-    seed: u64,
-    num_threads: Option<usize>,
+    seed: &Bound<'py, PyAny>,
+    num_threads: &Bound<'py, PyAny>,
     strategy: &str,
 ) -> PyResult<VoteArrays<'py>> {
+    let n_voters: usize = args::integer(n_voters, "n_voters")?;
+    let n_triplets: usize = args::integer(n_triplets, "n_triplets")?;
+    let threshold = args::real(threshold, "threshold")?;
+    let max_distance = args::optional_real(max_distance, "max_distance")?;
+    let seed: u64 = args::integer(seed, "seed")?;
+    let num_threads = args::threads(Some(num_threads))?;
     let s = kdf.shape();
     let shape = FieldShape {
         batch: s[0],
