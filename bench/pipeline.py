@@ -52,7 +52,7 @@ def lmo_frame():
         item = ds[0]
         kps3 = pvnet_keypoints(ds.model_points(int(item["obj_id"])))
         return item["image"], item["K"], item["bbox"], kps3, "LM-O frame"
-    from kdfvote.demo import make_scene
+    from kdfvote.cli.demo_synthetic import make_scene
 
     s = make_scene(0)
     ys, xs = np.nonzero(s.mask)

@@ -109,20 +109,40 @@ def test_predict_writes_poses(lmo_checkpoint, tmp_path, monkeypatch):
 
     monkeypatch.setattr(PoseEstimator, "predict", gt_fields)
     out = tmp_path / "pred"
-    missing = tmp_path / "missing.png"
     k = "572.4114,573.57043,325.2611,242.04899"
-    argv = ["predict", str(lmo_checkpoint), str(img), str(missing), "--K", k, "--out", str(out)]
-    assert main(argv) == 1  # one image failed; the other's pose is still written
+    assert main(["predict", str(lmo_checkpoint), str(img), "--K", k, "--out", str(out)]) == 0
     poses = json.loads((out / "poses.json").read_text())
-    assert set(poses) == {str(img), str(missing)}
-    assert "cannot read image" in poses[str(missing)]["error"]
+    assert set(poses) == {str(img)}
     entry = poses[str(img)]
     assert "error" not in entry and entry["solver"] == "pnp"
     np.testing.assert_allclose(entry["R"], R_gt, atol=1e-3)
     np.testing.assert_allclose(entry["t"], t_gt, atol=0.5)  # mm
-    assert entry["roi"] is None and entry["time"] > 0 and 0 < entry["score"] <= 1
+    assert entry["roi"] is None and entry["time"] > 0 and 0 < entry["confidence"] <= 1
     assert cv2.imread(str(out / f"{img.stem}_pose.png")) is not None
-    assert main(["predict", str(lmo_checkpoint), str(img), "--K", k, "--out", str(out)]) == 0
+
+
+def test_predict_checks_every_input_first_and_writes_nothing(lmo_checkpoint, tmp_path, capfd):
+    """Issue 20: a missing image used to print OpenCV's warnings, then the error, and still
+    write poses.json. Now every input is checked before the model loads: one line, nothing
+    written, no OpenCV log lines."""
+    root = require_data("lmo")
+    img = _lmo_image(root)
+    not_image = tmp_path / "notes.png"
+    not_image.write_text("not a picture")
+    out = tmp_path / "pred"
+    k = "572.4114,573.57043,325.2611,242.04899"
+    for bad in (tmp_path / "missing.png", not_image):
+        argv = ["predict", str(lmo_checkpoint), str(img), str(bad), "--K", k, "--out", str(out)]
+        assert main(argv) == 2  # a usage error
+        err = capfd.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith("kdfvote: error:"), err
+        assert str(bad) in err[0] and "1 of 2 images cannot be read" in err[0]
+        assert "imread" not in err[0] and not out.exists()
+    argv = ["predict", str(tmp_path / "nope.pt"), str(img), "--K", k, "--out", str(out)]
+    assert main(argv) == 2 and "no such file" in capfd.readouterr().err
+    assert main(["predict", str(lmo_checkpoint), "--K", k]) == 2  # no input at all
+    assert "give image files" in capfd.readouterr().err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["notes.png"]
 
 
 def _lmo_image(root, k=0):

@@ -119,7 +119,8 @@ class TestGlobalOptions:
 # command line, blocked modules, the message's extra. Every command that needs an extra says which.
 MISSING = [
     (["train", "--steps", "1", "--out", "{tmp}/run", "--no-progress"], ["torch"], "torch"),
-    (["demo", "--n", "1", "--out", "{tmp}/d", "--no-progress"], ["torch"], "torch"),
+    # without torch the shipped model runs in onnxruntime: missing both, the onnx extra is named
+    (["demo", "--n", "1", "--out", "{tmp}/d", "--no-progress"], ["torch", "onnxruntime"], "onnx"),
     (["demo", "--fields", "synthetic", "--out", "{tmp}/d.png"], ["cv2"], "geometry"),
     (["toy", "--n", "1", "--out", "{tmp}/toy", "--no-progress"], ["cv2"], "geometry"),
     (["toy-table", "--n", "1", "--no-progress"], ["cv2"], "geometry"),
@@ -142,7 +143,7 @@ MISSING = [
     ),
     (["predict", "x.onnx", "x.png", "--K", "500,500,320,240"], ["onnxruntime"], "onnx"),
     (["export", "x.pt", "--weights-only", "{tmp}/w.pt"], ["torch"], "torch"),
-    (["export", "x.pt", "--onnx", "{tmp}/m.onnx"], ["onnx"], "onnx"),
+    (["export", "x.pt", "--onnx", "{tmp}/m.onnx"], ["onnx"], "export"),
 ]
 
 BLOCK = """

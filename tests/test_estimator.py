@@ -60,9 +60,79 @@ def test_defaults_come_from_the_checkpoint(item):
     tuned = _fake_network(item)
     tuned.checkpoint_meta["vote"] = {"max_distance": 40.0, "threshold": 2.0}
     est = PoseEstimator(tuned)
-    assert est.max_distance == 40.0 and est.pose_kwargs == {"threshold": 2.0}
+    assert est.max_distance == 40.0
+    assert est.vote_kwargs == {"threshold": 2.0, "refine": "log", "max_distance": 40.0}
     est = PoseEstimator(tuned, max_distance=None, threshold=1.0)
-    assert est.max_distance is None and est.pose_kwargs == {"threshold": 1.0}
+    assert est.max_distance is None
+    assert est.vote_kwargs == {"threshold": 1.0, "refine": "log", "max_distance": None}
+
+
+class TestSettingsAreCheckedAtOnce:
+    """Issue 19: a misspelt or bad setting fails when the estimator is made, not at the first
+    estimate."""
+
+    def test_a_misspelt_keyword_is_a_type_error(self, item):
+        with pytest.raises(TypeError, match="treshold"):
+            PoseEstimator(_fake_network(item), treshold=2.0)
+        with pytest.raises(TypeError, match="onto_axes"):
+            PoseEstimator(_fake_network(item), onto_axes=False)
+
+    @pytest.mark.parametrize(
+        ("kw", "exc", "name"),
+        [
+            ({"threshold": -1.0}, ValueError, "threshold"),
+            ({"n_voters": 2}, ValueError, "n_voters"),
+            ({"n_triplets": 1.5}, TypeError, "n_triplets"),
+            ({"refine": "cubic"}, ValueError, "refine"),
+            ({"strategy": "greedy"}, ValueError, "strategy"),
+            ({"seed": -1}, ValueError, "seed"),
+            ({"num_threads": 0}, ValueError, "num_threads"),
+            ({"method": "p3p"}, ValueError, "method"),
+            ({"min_inlier_ratio": 1.5}, ValueError, "min_inlier_ratio"),
+            ({"min_voters": -1}, ValueError, "min_voters"),
+            ({"weighted": "yes"}, TypeError, "weighted"),
+            ({"onto_axis": 1}, TypeError, "onto_axis"),
+            ({"solver": "dlt"}, ValueError, "solver"),
+            ({"mask_threshold": 1.0}, ValueError, "mask_threshold"),
+            ({"cos_threshold": 0.99}, ValueError, "cos_threshold"),  # a direction setting
+        ],
+    )
+    def test_bad_values_name_the_setting(self, item, kw, exc, name):
+        with pytest.raises(exc, match=name):
+            PoseEstimator(_fake_network(item), **kw)
+
+    def test_direction_settings_are_checked_too(self, item):
+        net = _fake_network(item, field_kind="direction")
+        with pytest.raises(ValueError, match="cos_threshold"):
+            PoseEstimator(net, cos_threshold=1.5)
+        with pytest.raises(ValueError, match="threshold"):
+            PoseEstimator(net, threshold=2.0)  # the distance vote's setting
+        with pytest.raises(ValueError, match="max_distance"):
+            PoseEstimator(net, max_distance=30.0)
+        est = PoseEstimator(net, cos_threshold=0.995, n_hypotheses=64, weighted=False)
+        assert est.vote_kwargs == {"cos_threshold": 0.995, "n_hypotheses": 64, "refine": False}
+
+    def test_the_settings_reach_the_vote_and_the_pose(self, item, monkeypatch):
+        import kdfvote.pipeline as pipeline
+
+        seen = {}
+        real_vote, real_pose = pipeline.vote, pipeline.pose_from_keypoints
+
+        def spy_vote(kdf, mask, **kw):
+            seen["vote"] = kw
+            return real_vote(kdf, mask, **kw)
+
+        def spy_pose(res, K, kps, **kw):
+            seen["pose"] = kw
+            return real_pose(res, K, kps, **kw)
+
+        monkeypatch.setattr(pipeline, "vote", spy_vote)
+        monkeypatch.setattr(pipeline, "pose_from_keypoints", spy_pose)
+        est = PoseEstimator(_fake_network(item), n_voters=512, seed=3, min_inliers=4)
+        est.estimate(item["image"], item["K"])
+        assert seen["vote"]["n_voters"] == 512 and seen["vote"]["seed"] == 3
+        assert seen["vote"]["max_distance"] == 64.0 and seen["vote"]["refine"] == "log"
+        assert seen["pose"]["min_inliers"] == 4 and seen["pose"]["solver"] == "axis"
 
 
 def test_fields_beyond_the_limit_do_not_change_the_pose(item):

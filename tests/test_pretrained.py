@@ -13,6 +13,8 @@ seed 4242; refined in pixels with the 64 px training limit as well, 91 % and 2.3
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -21,9 +23,9 @@ from conftest import require
 torch = require("torch")
 require("cv2")
 
+from kdfvote.cli.demo_swab import run_swab_demo, scene_errors  # noqa: E402
 from kdfvote.data.toy import SwabDataset  # noqa: E402
 from kdfvote.pipeline import PoseEstimator  # noqa: E402
-from kdfvote.swab_demo import run_swab_demo, scene_errors  # noqa: E402
 from kdfvote.weights import pretrained_path  # noqa: E402
 
 
@@ -129,3 +131,62 @@ def test_onnxruntime_by_default_same_pose_as_torch(est):
 def test_runtime_is_checked(est):
     with pytest.raises(ValueError, match="runtime"):
         PoseEstimator(est.model, runtime="tensorrt")
+
+
+def test_the_shipped_onnx_file_gives_the_torch_keypoints(est):
+    """Issue 20: each shipped model has a torch-free form, ``<name>.onnx`` beside its ``.pt``,
+    whose keypoints are the torch path's within 0.1 px (3e-4 px measured on 40 scenes)."""
+    require("onnxruntime")
+    from kdfvote.export import OnnxKDFNet
+
+    onnx_est = PoseEstimator.pretrained("swab", runtime="onnxruntime")
+    assert isinstance(onnx_est.model, OnnxKDFNet)  # no torch network behind it
+    assert onnx_est.vote_kwargs == est.vote_kwargs  # the tuned vote settings travel along
+    assert Path(pretrained_path("swab", "onnx")).stat().st_size < 25e6
+    torch_est = PoseEstimator(est.model, runtime="torch")
+    for item in SwabDataset(4, seed=606_060):
+        a = torch_est.estimate(item["image"], item["K"])
+        b = onnx_est.estimate(item["image"], item["K"])
+        np.testing.assert_allclose(b.keypoints_2d, a.keypoints_2d, atol=0.1)
+        np.testing.assert_allclose(b.t, a.t, atol=0.1)
+    # "auto" with torch installed: the torch model, run through the shipped file (no export)
+    assert est._onnx_file == pretrained_path("swab", "onnx")
+    assert PoseEstimator.from_checkpoint(pretrained_path("swab", "onnx")).field == "distance"
+
+
+def test_confidence_separates_good_poses_from_bad_inputs(est):
+    """Pose.confidence: high on held-out scenes, low on an image unlike any the model saw."""
+    good = [est.estimate(it["image"], it["K"]).confidence for it in SwabDataset(6, seed=707)]
+    assert min(good) > 0.5, good
+    rng = np.random.default_rng(0)
+    K = SwabDataset(1).K
+    for img in (np.full((256, 256, 3), 128, np.uint8), rng.integers(0, 255, (256, 256, 3))):
+        pose = est.estimate(img.astype(np.uint8), K)
+        assert 0 <= pose.confidence < 0.3, pose.confidence
+
+
+def test_an_image_unlike_the_training_views_warns(est):
+    """Issue 20: a 768 x 256 strip given to the 256^2 swab model silently returned t = 2.3 m.
+    Now it warns, once per size and camera, and the confidence says the pose is doubtful."""
+    import cv2
+
+    from kdfvote.pipeline import UnlikeTrainingWarning
+
+    item = SwabDataset(1, seed=808)[0]
+    strip = cv2.resize(item["image"], (768, 256))
+    K = item["K"].copy()
+    K[0, 2] = 383.5
+    fresh = PoseEstimator(est.model, runtime="torch")
+    with pytest.warns(UnlikeTrainingWarning, match="768 x 256"):
+        pose = fresh.estimate(strip, K)
+    assert pose.confidence < 0.5
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        fresh.estimate(strip, K)  # said once for this size and camera
+        fresh.estimate(item["image"], item["K"])  # the training views: no warning
+    K_far = item["K"].copy()
+    K_far[0, 0] = K_far[1, 1] = 2000.0
+    with pytest.warns(UnlikeTrainingWarning, match="focal length"):
+        fresh.estimate(item["image"], K_far)

@@ -62,3 +62,52 @@ class TestSavePng:
         assert g.shape == (2 * 10 + 3 * 2, 2 * 10 + 3 * 2, 3)
         with pytest.raises(ValueError, match="images"):
             viz.grid([])
+
+
+class TestPicturesReadOnTheirOwn:
+    """Issue 20 section 5: titled panels, truth and estimate both visible, labels not clipped."""
+
+    def test_titled_adds_a_strip_with_the_text(self):
+        img = np.zeros((40, 120, 3), np.uint8)
+        out = viz.titled(img, "predicted field")
+        assert out.shape == (40 + 22, 120, 3)
+        strip = out[:22]
+        assert (strip < 128).any() and (strip == 255).mean() > 0.5  # dark text on white
+        np.testing.assert_array_equal(out[22:], img)
+        wide = viz.titled(np.zeros((20, 40, 3), np.uint8), "a title much wider than the panel")
+        assert wide.shape[1] == 40  # shrunk to fit, the panel's width kept
+
+    def test_labels_at_the_border_stay_inside(self):
+        img = np.zeros((50, 50, 3), np.uint8)
+        for corner in ([48.0, 1.0], [1.0, 1.0], [48.0, 48.0]):
+            plain = viz.draw_keypoints(img, np.array([corner]), labels=False)
+            labelled = viz.draw_keypoints(img, np.array([corner]), labels=True)
+            # the label's pixels: the text "0" (and its halo) drawn within the image
+            assert (np.abs(labelled.astype(int) - plain.astype(int)).sum(axis=2) > 0).sum() > 10
+
+    def test_estimate_outline_leaves_the_truth_fill_visible(self):
+        img = np.zeros((60, 60, 3), np.uint8)
+        stick = np.zeros((60, 60), bool)
+        stick[10:50, 30] = True  # one pixel wide: an outline alone would cover it
+        pic = viz.draw_outline(viz.fill_silhouette(img, stick), stick, thickness=1)
+        truth = np.all(pic == (np.array(viz.TRUTH) * 0.5).astype(np.uint8), axis=2)
+        r, g, b = (pic[..., c].astype(int) for c in range(3))
+        outline = (r < 100) & (g > 120) & (b > 120)  # cyan, anti-aliased
+        assert truth.sum() > stick.sum() and outline.sum() > 0
+        block = np.zeros((60, 60), bool)
+        block[10:50, 10:50] = True  # wide enough: filled as it is, not widened
+        filled = viz.fill_silhouette(img, block)
+        assert (filled.sum(axis=2) > 0).sum() == block.sum()
+
+    def test_legend_axes_and_pose(self):
+        img = np.zeros((100, 100, 3), np.uint8)
+        leg = viz.draw_legend(img, [(viz.TRUTH, "true"), (viz.ESTIMATE, "estimate", "outline")])
+        assert np.all(leg[5:12, 5:12] == viz.TRUTH) and leg[20:30].any()
+        K = np.array([[100.0, 0, 50], [0, 100.0, 50], [0, 0, 1]])
+        axes = viz.draw_axes(img, K, np.eye(3), [0, 0, 100.0], 20.0)
+        for c in range(3):  # x red, y green, z (towards the camera: a dot) blue-ish
+            assert (axes[..., c] > 200).any()
+        line = np.array([[0, 0, -30.0], [0, 0, 0], [0, 0, 30.0]])  # collinear: a line, no box
+        pose = viz.draw_pose(img, K, np.eye(3)[[1, 2, 0]], [0, 0, 200.0], keypoints_3d=line)
+        assert np.all(pose[50, 40:60] > 0, axis=1).any()
+        assert not img.any()

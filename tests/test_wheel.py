@@ -73,10 +73,11 @@ class TestWheel:
             "kdfvote/voting/__init__.py",
             "kdfvote/geometry/__init__.py",
             "kdfvote/pretrained/swab.pt",
+            "kdfvote/pretrained/swab.onnx",
         ):
             assert f in names, f
-        info = zipfile.ZipFile(wheel).getinfo("kdfvote/pretrained/swab.pt")
-        assert info.compress_size < 25e6  # the shipped model's budget in the wheel
+        for f in ("swab.pt", "swab.onnx"):  # the shipped model's budget in the wheel, each form
+            assert zipfile.ZipFile(wheel).getinfo(f"kdfvote/pretrained/{f}").compress_size < 25e6
         assert any(n.startswith("kdfvote/_core") and n.endswith(".so") for n in names)
 
     def test_installs_and_votes_without_rust(self, wheel, tmp_path):
@@ -118,6 +119,83 @@ class TestWheel:
         )
         assert out.returncode == 0, out.stderr
         assert out.stdout.startswith("ok")
+
+
+def _disk_mb(folder: Path) -> float:
+    """What ``du -s`` counts: the blocks of every file under ``folder``, in MB."""
+    total = 0
+    for root, _, files in os.walk(folder):
+        for name in files:
+            st = os.lstat(os.path.join(root, name))
+            total += st.st_blocks * 512
+    return total / 1e6
+
+
+class TestInferenceWithoutTorch:
+    """Issue 20: ``pip install 'kdfvote[onnx]'`` (NumPy, onnxruntime, OpenCV; no torch) runs
+    ``kdfvote demo`` and ``kdfvote predict`` with the shipped model's ONNX file, in a venv of at
+    most 400 MB. The same wheel as :class:`TestWheel` (one build)."""
+
+    @pytest.fixture(scope="class")
+    def onnx_venv(self, wheel, tmp_path_factory):
+        env_dir = tmp_path_factory.mktemp("onnx-venv") / "venv"
+        venv.create(env_dir, with_pip=True)
+        env = {**os.environ, "PATH": f"{env_dir / 'bin'}{os.pathsep}{os.environ.get('PATH', '')}"}
+        env.pop("PYTHONPATH", None)
+        res = subprocess.run(
+            [str(env_dir / "bin" / "python"), "-m", "pip", "install", "-q", f"{wheel}[onnx]"],
+            env=env,
+            timeout=1800,  # onnxruntime and OpenCV from PyPI (the pip cache makes it quick)
+            capture_output=True,
+            text=True,
+        )
+        assert res.returncode == 0, res.stderr[-3000:]
+        return env_dir, env
+
+    def _run(self, onnx_venv, *argv, cwd):
+        env_dir, env = onnx_venv
+        return subprocess.run(
+            [str(env_dir / "bin" / argv[0]), *argv[1:]],
+            cwd=cwd,
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=600,
+        )
+
+    def test_no_torch_and_small(self, onnx_venv, tmp_path):
+        code = (
+            "import importlib.util as u\n"
+            "assert u.find_spec('torch') is None and u.find_spec('onnxruntime')\n"
+            "import kdfvote.pipeline, kdfvote.export, kdfvote.weights, kdfvote.checkpoint\n"
+            "import sys; assert 'torch' not in sys.modules\n"
+            "print('ok')\n"
+        )
+        r = self._run(onnx_venv, "python", "-c", code, cwd=tmp_path)
+        assert r.returncode == 0 and r.stdout.strip() == "ok", r.stderr
+        size = _disk_mb(onnx_venv[0])
+        assert size <= 400, f"the [onnx] venv takes {size:.0f} MB"
+
+    def test_demo_and_predict(self, onnx_venv, tmp_path):
+        r = self._run(onnx_venv, "kdfvote", "demo", "--n", "1", "--out", "d", cwd=tmp_path)
+        assert r.returncode == 0, r.stderr
+        assert " mean " in r.stdout and (tmp_path / "d" / "scene_0.png").exists()
+        assert "Traceback" not in r.stderr
+        code = (
+            "import cv2\n"
+            "from kdfvote.data.toy import SwabDataset\n"
+            "it = SwabDataset(1, seed=4321)[0]\n"
+            "cv2.imwrite('swab.png', cv2.cvtColor(it['image'], cv2.COLOR_RGB2BGR))\n"
+            "K = it['K']; print(f'{K[0, 0]},{K[1, 1]},{K[0, 2]},{K[1, 2]}')\n"
+        )
+        r = self._run(onnx_venv, "python", "-c", code, cwd=tmp_path)
+        assert r.returncode == 0, r.stderr
+        argv = ("kdfvote", "predict", "swab", "swab.png", "--K", r.stdout.strip(), "--out", "p")
+        r = self._run(onnx_venv, *argv, cwd=tmp_path)
+        assert r.returncode == 0, r.stderr
+        (entry,) = json.loads((tmp_path / "p" / "poses.json").read_text()).values()
+        assert entry["solver"] == "axis" and 0.3 < entry["confidence"] <= 1, entry
+        assert (tmp_path / "p" / "swab_pose.png").exists()
 
 
 class TestSdist:

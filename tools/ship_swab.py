@@ -27,7 +27,7 @@ import numpy as np
 
 def val_accuracy(est, n: int) -> dict:
     from kdfvote.data.toy import SwabDataset
-    from kdfvote.swab_demo import scene_errors
+    from kdfvote.cli.demo_swab import scene_errors
 
     ds = SwabDataset.split("val", n)
     worst, proj = [], []

@@ -11,6 +11,7 @@ from __future__ import annotations
 import importlib.util
 import logging
 import os
+import warnings
 from dataclasses import asdict, dataclass, replace
 from typing import Any
 
@@ -26,12 +27,16 @@ log = logging.getLogger(__name__)
 RUNTIMES = ("auto", "torch", "onnxruntime")
 
 __all__ = [
+    "VOTE_SETTINGS",
     "Pose",
     "PoseEstimator",
+    "UnlikeTrainingWarning",
+    "pose_confidence",
     "pose_from_fields",
     "pose_from_keypoints",
     "solver_for",
     "supported_keypoints",
+    "unlike_training",
 ]
 
 #: Defaults of :func:`pose_from_fields`: a keypoint PnP uses needs this many voters and inliers.
@@ -53,8 +58,11 @@ class Pose:
         solver: "pnp" (:func:`kdfvote.geometry.solve_pnp`) or "axis"
             (:func:`kdfvote.geometry.axial.solve_axis_pose`: collinear keypoints, the roll
             canonical).
-        score: the vote's support of the pose: the mean over the used keypoints of their winning
-            hypotheses' inlier counts over their voters (in [0, 1]; the BOP CSV's score).
+        confidence: how much the vote supports the pose, in [0, 1]
+            (:func:`pose_confidence`): the inlier ratios of the keypoints the fit used, summed
+            over all K keypoints and divided by K, so an unused keypoint counts 0. Threshold it
+            to drop poses (docs/pipeline.md); ``kdfvote eval`` and ``predict`` write it as the
+            BOP CSV's score.
     """
 
     R: np.ndarray
@@ -64,7 +72,7 @@ class Pose:
     covariance: np.ndarray | None
     used: np.ndarray
     solver: str = "pnp"
-    score: float = float("nan")
+    confidence: float = float("nan")
 
     def to_dict(self) -> dict[str, Any]:
         out = {}
@@ -94,6 +102,16 @@ def supported_keypoints(
     ``min_inlier_ratio``. (Two voters define a hypothesis and are its inliers by construction, so
     ``min_inliers >= 3`` asks for independent support.)
     """
+    _check_support(min_voters, min_inliers, min_inlier_ratio)
+    return (
+        np.all(np.isfinite(res.keypoints), axis=-1)
+        & (np.asarray(res.n_voters) >= min_voters)
+        & (np.asarray(res.scores) >= min_inliers)
+        & (np.asarray(res.inlier_ratio) >= min_inlier_ratio)
+    )
+
+
+def _check_support(min_voters: Any, min_inliers: Any, min_inlier_ratio: Any) -> None:
     for name, v in (("min_voters", min_voters), ("min_inliers", min_inliers)):
         if not is_int(v) or v < 0:
             raise ValueError(f"{name}: expected an integer >= 0, got {v!r}")
@@ -101,12 +119,6 @@ def supported_keypoints(
         isinstance(min_inlier_ratio, (int, float, np.number)) and 0 <= min_inlier_ratio <= 1
     ):
         raise ValueError(f"min_inlier_ratio: expected a number in [0, 1], got {min_inlier_ratio!r}")
-    return (
-        np.all(np.isfinite(res.keypoints), axis=-1)
-        & (np.asarray(res.n_voters) >= min_voters)
-        & (np.asarray(res.scores) >= min_inliers)
-        & (np.asarray(res.inlier_ratio) >= min_inlier_ratio)
-    )
 
 
 def pose_from_fields(
@@ -228,12 +240,161 @@ def pose_from_keypoints(
             return_inliers=True,
         )
         used[np.flatnonzero(used)] = fitted
-    n = np.maximum(np.asarray(res.n_voters)[used], 1)
-    score = float(np.mean(np.asarray(res.scores)[used] / n))
-    return Pose(R, t, keypoints, res.inlier_ratio, res.covariance, used, solver, score)
+    confidence = pose_confidence(res.inlier_ratio, used)
+    return Pose(R, t, keypoints, res.inlier_ratio, res.covariance, used, solver, confidence)
+
+
+def pose_confidence(inlier_ratio: Any, used: Any) -> float:
+    """A pose's confidence in [0, 1]: ``sum(inlier_ratio[used]) / K``.
+
+    Each keypoint's inlier ratio is the share of its voters within the inlier threshold of the
+    winning hypothesis (:attr:`kdfvote.VoteResult.inlier_ratio`); a keypoint the fit did not use
+    (too little support, a RANSAC outlier) counts 0. 1 means every keypoint was used and all its
+    voters agreed on it.
+    """
+    ratio = np.asarray(inlier_ratio, dtype=np.float64).reshape(-1)
+    keep = np.asarray(used, dtype=bool).reshape(-1)
+    if ratio.shape != keep.shape or not len(ratio):
+        raise ValueError(
+            f"inlier_ratio, used: expected two (K,) arrays, got {ratio.shape} and {keep.shape}"
+        )
+    total = float(np.nan_to_num(ratio[keep], nan=0.0).clip(0.0, 1.0).sum())
+    return total / len(ratio)
 
 
 _FROM_MODEL: Any = object()  # "take it from the checkpoint" (None means "no limit")
+
+#: The vote settings :class:`PoseEstimator` takes, by field: keywords of :func:`kdfvote.vote`
+#: (``max_distance`` apart) and of :func:`kdfvote.voting.direction.direction_vote`.
+VOTE_SETTINGS = {
+    "distance": (
+        "n_voters",
+        "n_triplets",
+        "threshold",
+        "refine",
+        "seed",
+        "num_threads",
+        "strategy",
+    ),
+    "direction": ("n_voters", "n_hypotheses", "cos_threshold", "refine", "seed", "num_threads"),
+}
+
+
+class UnlikeTrainingWarning(UserWarning):
+    """An image or camera far from what the network was trained on: its pose may be wrong."""
+
+
+def _check_bool(name: str, value: Any) -> bool:
+    if not isinstance(value, (bool, np.bool_)):
+        raise TypeError(f"{name}: expected True or False, got {value!r}")
+    return bool(value)
+
+
+def _pose_settings(
+    *,
+    weighted: Any,
+    method: Any,
+    ransac: Any,
+    min_inlier_ratio: Any,
+    min_voters: Any,
+    min_inliers: Any,
+    onto_axis: Any,
+) -> dict[str, Any]:
+    """The keywords of :func:`pose_from_keypoints` a :class:`PoseEstimator` passes, checked."""
+    from .geometry.pnp import _METHODS
+
+    if method not in _METHODS:
+        raise ValueError(f"method: expected one of {_METHODS}, got {method!r}")
+    _check_support(min_voters, min_inliers, min_inlier_ratio)
+    return {
+        "weighted": _check_bool("weighted", weighted),
+        "method": method,
+        "ransac": _check_bool("ransac", ransac),
+        "min_inlier_ratio": float(min_inlier_ratio),
+        "min_voters": int(min_voters),
+        "min_inliers": int(min_inliers),
+        "onto_axis": _check_bool("onto_axis", onto_axis),
+    }
+
+
+def _vote_settings(
+    field: str, given: dict[str, Any], tuned: Any, max_distance: float | None, weighted: bool
+) -> dict[str, Any]:
+    """The vote's keywords: those given, else those tuned for the network (``meta["vote"]``),
+    else the vote's defaults; checked now, by the vote's own checks on a tiny field."""
+    keys = VOTE_SETTINGS[field]
+    for name, value in given.items():
+        if value is not None and name not in keys:
+            raise ValueError(
+                f"{name}: not a setting of the {field} vote (it takes {', '.join(keys)})"
+            )
+    kw = {k: v for k, v in dict(tuned or {}).items() if k in keys}
+    kw.update({k: v for k, v in given.items() if v is not None})
+    if field == "direction":
+        from ._checks import _check_int
+        from .voting.direction import direction_vote
+
+        kw.setdefault("refine", weighted)
+        _check_int("n_voters", kw.get("n_voters", 2), 2)
+        _check_int("n_hypotheses", kw.get("n_hypotheses", 1), 1)
+        probe = {**kw, "n_voters": 2, "n_hypotheses": 1}
+        direction_vote(np.ones((1, 2, 3, 3), np.float32), np.ones((3, 3), bool), **probe)
+        return kw
+    from .voting import prepare_inputs
+
+    # the network regresses t = ln(D / r): its errors are alike in t, so the winners are
+    # refined on log-distance residuals
+    kw.setdefault("refine", "log" if weighted else False)
+    kw["max_distance"] = max_distance
+    prepare_inputs(np.ones((1, 3, 3), np.float32), np.ones((3, 3), bool), **kw)
+    return kw
+
+
+def _training_view(meta: dict[str, Any]) -> tuple[tuple[int, int] | None, np.ndarray | None]:
+    """``(size (H, W), K)`` of the images the network was trained on, where the metadata tells
+    (``meta["camera"]``, or the toy set's scenes); None for what it does not."""
+    cam = meta.get("camera") or {}
+    config = meta.get("config") or {}
+    if cam.get("K") is not None:
+        size = cam.get("size")
+        return (tuple(int(v) for v in size) if size else None), np.asarray(cam["K"], float)
+    if config.get("dataset") == "toy" and config.get("scene_size"):
+        from .data.toy import SwabDataset
+
+        s = int(config["scene_size"])
+        return (s, s), SwabDataset(0, size=s).K
+    return None, None
+
+
+def unlike_training(
+    shape: tuple[int, ...], K: np.ndarray, size: tuple[int, int] | None, K_train: Any
+) -> list[str]:
+    """Why an (H, W) image seen with ``K`` is far from the training views (``size`` (H, W) and
+    ``K_train``, either None when unknown): the reasons, empty when it is alike.
+
+    Far is: a side more than 1.5x off the training size, non-square pixels (fx / fy off 1 by
+    more than 10 %), a focal length more than 1.5x off the training one, or a principal point
+    outside the middle half of the image.
+    """
+    h, w = int(shape[0]), int(shape[1])
+    fx, fy, cx, cy = float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])
+    why = []
+    if size is not None:
+        ratio = max(h / size[0], size[0] / h, w / size[1], size[1] / w)
+        if ratio > 1.5:
+            why.append(
+                f"the image is {w} x {h} px, the network was trained on {size[1]} x {size[0]}"
+            )
+    if not 1 / 1.1 < fx / fy < 1.1:
+        why.append(f"K has fx / fy = {fx / fy:.2f} (non-square pixels)")
+    if K_train is not None:
+        f0 = float(np.sqrt(K_train[0, 0] * K_train[1, 1]))
+        f = float(np.sqrt(abs(fx * fy)))
+        if not f0 / 1.5 < f < f0 * 1.5:
+            why.append(f"K's focal length is {f:.0f} px, the network was trained at {f0:.0f}")
+    if not (0.25 * w <= cx <= 0.75 * w and 0.25 * h <= cy <= 0.75 * h):
+        why.append(f"K's principal point ({cx:.0f}, {cy:.0f}) is far from the image centre")
+    return why
 
 
 class PoseEstimator:
@@ -258,12 +419,16 @@ class PoseEstimator:
     - vote settings stored with the weights (``meta["vote"]``, chosen on the validation split)
       are the vote's defaults.
 
+    Every setting is checked here, not at the first estimate. An image or camera far from the
+    training views (:func:`unlike_training`) gives an :class:`UnlikeTrainingWarning`.
+
     Args:
-        model: a :class:`kdfvote.model.KDFNet` (``model.checkpoint_meta`` supplies the defaults).
+        model: a :class:`kdfvote.model.KDFNet` or :class:`kdfvote.export.OnnxKDFNet`
+            (``model.checkpoint_meta`` supplies the defaults).
         keypoints_3d: (K, 3) model keypoints (default: the checkpoint's).
         input_size: (H, W) to crop and resize to (default: from the checkpoint; None with
             ``crop="window"``).
-        mask_threshold: mask probability above which a pixel votes.
+        mask_threshold: mask probability in [0, 1) above which a pixel votes.
         max_distance: the distance vote's limit in pixels; default the one tuned for the
             network on its validation split (``meta["vote"]``), else the limit it was trained
             with (None: all predicted-mask pixels vote).
@@ -276,10 +441,20 @@ class PoseEstimator:
             memory at the first prediction, ~2 s; same fields, ~2x faster), else torch.
             ``"torch"`` or ``"onnxruntime"`` force one. :attr:`model` is the torch network
             either way; :attr:`network` is what runs.
-        **pose_kwargs: passed to :func:`pose_from_keypoints` (``weighted``, ``solver``,
-            ``onto_axis``, ...) and the vote (``n_voters``, ``threshold``, ``refine``,
-            ``cos_threshold``, ...). With the axis solver the keypoints are moved onto the
-            predicted mask's symmetry axis before the pose (``onto_axis=False`` turns that off).
+        n_voters, n_triplets, threshold, refine, seed, num_threads, strategy: the distance
+            vote's settings (:func:`kdfvote.vote`); n_voters, n_hypotheses, cos_threshold,
+            refine, seed, num_threads: the direction vote's. None (default): the one tuned for
+            the network (``meta["vote"]``), else the vote's default; ``refine`` defaults to
+            ``"log"`` for a distance network (``True`` for a direction one) when ``weighted``.
+        solver: "pnp", "axis" or None (chosen from ``keypoints_3d``: :func:`solver_for`).
+        weighted, method, ransac, min_inlier_ratio, min_voters, min_inliers, onto_axis: the
+            pose's settings (:func:`pose_from_keypoints`). With the axis solver the keypoints
+            are moved onto the predicted mask's symmetry axis before the pose
+            (``onto_axis=False`` turns that off).
+
+    Attributes:
+        vote_kwargs: what each vote is called with (settled: tuned values, refinement, limit).
+        pose_kwargs: what :func:`pose_from_keypoints` is called with.
     """
 
     def __init__(
@@ -288,51 +463,108 @@ class PoseEstimator:
         keypoints_3d=None,
         *,
         input_size=_FROM_MODEL,
-        mask_threshold=0.5,
+        mask_threshold: float = 0.5,
         max_distance=_FROM_MODEL,
         r: float | None = None,
         bf16: bool | None = None,
         runtime: str = "auto",
-        **pose_kwargs: Any,
+        n_voters: int | None = None,
+        n_triplets: int | None = None,
+        threshold: float | None = None,
+        refine: bool | str | None = None,
+        seed: int | None = None,
+        num_threads: int | None = None,
+        strategy: str | None = None,
+        n_hypotheses: int | None = None,
+        cos_threshold: float | None = None,
+        solver: str | None = None,
+        weighted: bool = True,
+        method: str = "epnp",
+        ransac: bool = False,
+        min_inlier_ratio: float = 0.0,
+        min_voters: int = MIN_VOTERS,
+        min_inliers: int = MIN_INLIERS,
+        onto_axis: bool = True,
     ) -> None:
         meta = getattr(model, "checkpoint_meta", None) or {}
-        config = meta.get("config") or {}
-        if keypoints_3d is None:
-            keypoints_3d = (meta.get("object") or {}).get("keypoints_3d")
-        if keypoints_3d is None:
-            raise ValueError("keypoints_3d: not given and not in the model's checkpoint")
         if runtime not in RUNTIMES:
             raise ValueError(f"runtime: expected one of {RUNTIMES}, got {runtime!r}")
         self.model = model.eval()
         self.runtime = runtime
         self._runner: Any = None  # what runs the forward, chosen at the first prediction
+        self._onnx_file: str | None = None  # a file with the model's numbers (shipped models)
         self.field = getattr(model, "field", "distance")
-        self.keypoints_3d = np.asarray(keypoints_3d, dtype=np.float64)
-        self.crop = config.get("crop", "object")
+        self.keypoints_3d = _model_keypoints(keypoints_3d, meta)
+        self.crop = (meta.get("config") or {}).get("crop", "object")
         if input_size is _FROM_MODEL:
             input_size = None if self.crop == "window" else meta.get("input_size")
         self.input_size = tuple(int(v) for v in input_size) if input_size else None
-        vote_meta = dict(meta.get("vote") or {})
-        if max_distance is _FROM_MODEL:  # the vote's tuned limit, else the training limit
-            trained_limit = vote_meta.get("max_distance", config.get("max_distance"))
-            max_distance = trained_limit if self.field == "distance" else None
-        vote_meta.pop("max_distance", None)
-        if max_distance is not None and not float(max_distance) > 0:
-            raise ValueError(f"max_distance: expected > 0 pixels or None, got {max_distance!r}")
-        self.max_distance = None if max_distance is None else float(max_distance)
+        self.max_distance = self._limit(max_distance, meta)
         self.r = None if r is None else float(r)
         self.bf16 = bf16
+        if isinstance(mask_threshold, bool) or not (
+            isinstance(mask_threshold, (int, float, np.number)) and 0 <= mask_threshold < 1
+        ):
+            raise ValueError(f"mask_threshold: expected a number in [0, 1), got {mask_threshold!r}")
         self.mask_threshold = float(mask_threshold)
-        self.solver = pose_kwargs.pop("solver", None) or solver_for(self.keypoints_3d)
-        # vote settings tuned for this network on its validation split (weights files may
-        # carry them, e.g. a wider inlier threshold for learned fields); arguments win
-        for key, value in vote_meta.items():
-            pose_kwargs.setdefault(key, value)
-        self.pose_kwargs = pose_kwargs
+        if solver not in (None, "pnp", "axis"):
+            raise ValueError(f"solver: expected 'pnp', 'axis' or None, got {solver!r}")
+        self.solver = solver or solver_for(self.keypoints_3d)
+        self.pose_kwargs = _pose_settings(
+            weighted=weighted,
+            method=method,
+            ransac=ransac,
+            min_inlier_ratio=min_inlier_ratio,
+            min_voters=min_voters,
+            min_inliers=min_inliers,
+            onto_axis=onto_axis,
+        )
+        given = {
+            "n_voters": n_voters,
+            "n_triplets": n_triplets,
+            "threshold": threshold,
+            "refine": refine,
+            "seed": seed,
+            "num_threads": num_threads,
+            "strategy": strategy,
+            "n_hypotheses": n_hypotheses,
+            "cos_threshold": cos_threshold,
+        }
+        self.vote_kwargs = _vote_settings(
+            self.field, given, meta.get("vote"), self.max_distance, bool(weighted)
+        )
+        self._trained_on = _training_view(meta)
+        self._warned: set[tuple] = set()
+
+    def _limit(self, max_distance: Any, meta: dict[str, Any]) -> float | None:
+        """The distance vote's limit: given, else tuned (``meta["vote"]``), else trained."""
+        if self.field != "distance":
+            if max_distance not in (_FROM_MODEL, None):
+                raise ValueError("max_distance: only a distance network's vote takes a limit")
+            return None
+        if max_distance is _FROM_MODEL:
+            config = meta.get("config") or {}
+            max_distance = (meta.get("vote") or {}).get("max_distance", config.get("max_distance"))
+        if max_distance is None:
+            return None
+        if isinstance(max_distance, bool) or not (
+            isinstance(max_distance, (int, float, np.number)) and float(max_distance) > 0
+        ):
+            raise ValueError(f"max_distance: expected > 0 pixels or None, got {max_distance!r}")
+        return float(max_distance)
 
     @classmethod
     def from_checkpoint(cls, path: str | os.PathLike, *, device: str = "cpu", **kw: Any):
-        """Load a training checkpoint or a compact weights file (:mod:`kdfvote.weights`)."""
+        """Load a training checkpoint, a compact weights file (:mod:`kdfvote.weights`; both
+        need torch) or an exported ``.onnx`` model (:meth:`from_onnx`, no torch)."""
+        if os.fspath(path).endswith(".onnx"):
+            return cls.from_onnx(path, **kw)
+        if not _installed("torch"):
+            raise ImportError(
+                f"path: {os.fspath(path)} is a torch checkpoint and torch is not installed: "
+                "pip install 'kdfvote[torch]', or run an exported model "
+                "(kdfvote export CKPT --onnx OUT.onnx) with the [onnx] extra"
+            )
         from .model import load_model
 
         return cls(load_model(path, map_location=device), **kw)
@@ -341,16 +573,64 @@ class PoseEstimator:
     def pretrained(cls, name: str = "swab", **kw: Any) -> PoseEstimator:
         """A model shipped with the package (no download): ``"swab"``, the toy set's swab stick.
 
-        See :data:`kdfvote.weights.PRETRAINED` for what each was trained on and how well.
+        Each ships as a weights file and its ONNX export, the same numbers: with torch
+        installed the estimator holds the torch network (:attr:`model`) and, at
+        ``runtime="auto"``, runs the shipped ONNX file through onnxruntime where that is
+        installed; without torch (the ``[onnx]`` extra) it runs the ONNX file. See
+        :data:`kdfvote.weights.PRETRAINED` for what each was trained on and how well.
         """
         from .weights import pretrained_path
 
-        return cls.from_checkpoint(pretrained_path(name), **kw)
+        runtime = kw.get("runtime", "auto")
+        if runtime == "onnxruntime" or (
+            runtime == "auto" and not _installed("torch")
+        ):
+            kw.pop("device", None)
+            return cls.from_onnx(pretrained_path(name, "onnx"), **kw)
+        est = cls.from_checkpoint(pretrained_path(name), **kw)
+        try:
+            est._onnx_file = pretrained_path(name, "onnx")
+        except ValueError:  # a tree without the export: the model is exported when it runs
+            pass
+        return est
+
+    @classmethod
+    def from_onnx(cls, path: str | os.PathLike, *, providers=None, num_threads=None, **kw: Any):
+        """An estimator that runs a model exported with ``kdfvote export --onnx`` through
+        onnxruntime (the ``[onnx]`` extra, no torch); the vote and PnP are the same as with
+        torch. ``num_threads`` is both onnxruntime's and the vote's (default: theirs)."""
+        from .export import OnnxKDFNet
+
+        if kw.get("runtime", "auto") == "torch":
+            raise ValueError("runtime: an ONNX model runs with onnxruntime, not 'torch'")
+        net = OnnxKDFNet(path, providers=providers, num_threads=num_threads)
+        return cls(net, num_threads=num_threads, **kw)
+
+    def _check_view(self, image: np.ndarray, K: np.ndarray, roi: Any) -> None:
+        """Warn (once per size and camera) when the image or K is far from the training views."""
+        size, K_train = self._trained_on
+        if roi is not None or self.input_size is not None:
+            size = None  # the network sees a crop: the image's own size does not matter
+        key = (image.shape[:2], tuple(np.round(K.ravel(), 3)), roi is None)
+        if key in self._warned:
+            return
+        self._warned.add(key)
+        why = unlike_training(image.shape, K, size, K_train)
+        if why:
+            warnings.warn(
+                "image: unlike the network's training views (" + "; ".join(why) + "): its pose "
+                "may be wrong; check Pose.confidence, or crop / rescale the image and K",
+                UnlikeTrainingWarning,
+                stacklevel=4,
+            )
 
     def _prepare(self, image: np.ndarray, K: np.ndarray, roi) -> dict[str, Any]:
-        item: dict[str, Any] = {"image": np.asarray(image), "K": np.asarray(K, dtype=np.float64)}
+        from ._checks import check_intrinsics
+
+        item: dict[str, Any] = {"image": np.asarray(image), "K": check_intrinsics(K, "K")}
         if item["image"].ndim != 3 or item["image"].shape[2] != 3:
             raise ValueError(f"image: expected (H, W, 3) RGB, got shape {item['image'].shape}")
+        self._check_view(item["image"], item["K"], roi)
         h, w = item["image"].shape[:2]
         from .data.augment import crop_around, warp_item
 
@@ -384,17 +664,22 @@ class PoseEstimator:
     @property
     def network(self) -> Any:
         """What runs the forward pass: :attr:`model` itself, or (``runtime``) its onnxruntime
-        export, made from the model as it is at the first prediction."""
+        export, made from the model as it is at the first prediction (a shipped model: its
+        shipped ONNX file, the same numbers)."""
         if self._runner is None:
             self._runner = self._choose_runner()
         return self._runner
 
     def _choose_runner(self) -> Any:
+        if _is_onnx(self.model):
+            return self.model
         if self.runtime == "torch" or (self.runtime == "auto" and not self._onnx_suits()):
             return self.model
         try:
             from .export import OnnxKDFNet, onnx_bytes
 
+            if self._onnx_file is not None:
+                return OnnxKDFNet(self._onnx_file)
             return OnnxKDFNet(onnx_bytes(self.model))
         except ImportError as e:
             if self.runtime == "onnxruntime":
@@ -410,10 +695,9 @@ class PoseEstimator:
     def _onnx_suits(self) -> bool:
         """onnxruntime runs the float32 forward ~2x faster than eager torch on the CPU with the
         same fields (``bench/pipeline.py``): use it for a KDFNet on the CPU in float32, where
-        onnx and onnxruntime are installed."""
-        if self.bf16 or not all(
-            importlib.util.find_spec(m) is not None for m in ("onnx", "onnxruntime")
-        ):
+        onnxruntime (and, to export the model, onnx) are installed."""
+        need = ("onnxruntime",) if self._onnx_file is not None else ("onnx", "onnxruntime")
+        if self.bf16 or not all(_installed(m) for m in need):
             return False
         from .model import KDFNet
 
@@ -439,27 +723,19 @@ class PoseEstimator:
         import inspect
 
         try:
-            params = inspect.signature(self.model.predict_fields).parameters
+            params = inspect.signature(self.network.predict_fields).parameters
         except (TypeError, ValueError):
             return False
         return "bf16" in params
 
     def vote(self, pred: Any, mask: np.ndarray, *, index: int = 0) -> Any:
         """Vote the keypoints of image ``index`` of a prediction over ``mask`` (the predicted
-        mask, thresholded)."""
-        kw = {k: v for k, v in self.pose_kwargs.items() if k not in _POSE_ONLY}
-        weighted = self.pose_kwargs.get("weighted", True)
+        mask, thresholded), with :attr:`vote_kwargs`."""
         if self.field == "direction":
             from .voting.direction import direction_vote
 
-            kw.setdefault("refine", weighted)
-            kw.pop("max_distance", None)
-            return direction_vote(pred.directions[index], mask, **kw)
-        # the network regresses t = ln(D / r): its errors are alike in t, so the winners are
-        # refined on log-distance residuals (``refine="log"``)
-        kw.setdefault("refine", "log" if weighted else False)
-        kw.setdefault("max_distance", self.max_distance)
-        return vote(pred.distances[index], mask, **kw)
+            return direction_vote(pred.directions[index], mask, **self.vote_kwargs)
+        return vote(pred.distances[index], mask, **self.vote_kwargs)
 
     def estimate(self, image: np.ndarray, K: np.ndarray, *, roi=None) -> Pose:
         """Pose of the object in ``image`` (H, W, 3 uint8 RGB) seen with intrinsics ``K``.
@@ -480,9 +756,8 @@ class PoseEstimator:
         if not mask.any():
             raise ValueError("image: the network found no object pixel (empty mask)")
         res = self.vote(pred, mask, index=index)
-        pk = {k: v for k, v in self.pose_kwargs.items() if k in _POSE_ONLY}
         pose = pose_from_keypoints(
-            res, item["K"], self.keypoints_3d, solver=self.solver, mask=mask, **pk
+            res, item["K"], self.keypoints_3d, solver=self.solver, mask=mask, **self.pose_kwargs
         )
         if "crop" in item:
             A = np.asarray(item["crop"], dtype=np.float64)
@@ -491,14 +766,6 @@ class PoseEstimator:
         return pose
 
     __call__ = estimate
-
-    @classmethod
-    def from_onnx(cls, path: str | os.PathLike, *, providers=None, num_threads=None, **kw: Any):
-        """An estimator that runs a model exported with ``kdfvote export --onnx`` through
-        onnxruntime (the ``[onnx]`` extra); the vote and PnP are the same as with torch."""
-        from .export import OnnxKDFNet
-
-        return cls(OnnxKDFNet(path, providers=providers, num_threads=num_threads), **kw)
 
     def estimate_many(self, images, Ks, rois=None, *, max_batch: int = 16) -> list:
         """:meth:`estimate` for many (image, K, roi), the network run on batches of crops.
@@ -540,12 +807,24 @@ class PoseEstimator:
         return results
 
 
-_POSE_ONLY = (
-    "weighted",
-    "method",
-    "ransac",
-    "min_inlier_ratio",
-    "min_voters",
-    "min_inliers",
-    "onto_axis",
-)
+def _installed(module: str) -> bool:
+    """Whether ``module`` can be imported (nothing is imported to find out)."""
+    try:
+        return importlib.util.find_spec(module) is not None
+    except (ImportError, ValueError):  # a broken install, or a finder that refuses it
+        return False
+
+
+def _is_onnx(model: Any) -> bool:
+    return type(model).__name__ == "OnnxKDFNet" and hasattr(model, "session")
+
+
+def _model_keypoints(keypoints_3d: Any, meta: dict[str, Any]) -> np.ndarray:
+    if keypoints_3d is None:
+        keypoints_3d = (meta.get("object") or {}).get("keypoints_3d")
+    if keypoints_3d is None:
+        raise ValueError("keypoints_3d: not given and not in the model's checkpoint")
+    kps = np.asarray(keypoints_3d, dtype=np.float64)
+    if kps.ndim != 2 or kps.shape[1] != 3 or len(kps) < 3 or not np.all(np.isfinite(kps)):
+        raise ValueError(f"keypoints_3d: expected (K, 3) finite values, K >= 3, got {kps.shape}")
+    return kps

@@ -10,13 +10,15 @@ from __future__ import annotations
 
 import importlib.util
 
-__all__ = ["EXTRAS", "MissingExtra", "check", "missing_extra"]
+__all__ = ["EXTRAS", "MissingExtra", "check", "missing_extra", "network_extras"]
 
 #: extra -> the top-level modules it installs (pyproject's [project.optional-dependencies]).
 EXTRAS: dict[str, tuple[str, ...]] = {
     "torch": ("torch", "torchvision"),
+    # before geometry: a module in both is named by geometry's (the larger) in messages
+    "onnx": ("onnxruntime", "cv2", "tqdm", "trimesh"),
     "geometry": ("cv2", "scipy", "trimesh", "tqdm", "PIL"),
-    "onnx": ("onnx", "onnxruntime"),
+    "export": ("onnx",),
 }
 
 # module -> what to call it in the message (the import name means little to a user for some)
@@ -48,6 +50,12 @@ def check(command: str, extras: tuple[str, ...]) -> None:
         for module in EXTRAS[extra]:
             if not _installed(module):
                 raise MissingExtra(command, module, extra)
+
+
+def network_extras() -> tuple[str, ...]:
+    """The extras a command that runs a shipped or ONNX network needs: ``("torch",)`` where
+    torch is installed (its models run there), else ``("onnx",)`` (onnxruntime, no torch)."""
+    return ("torch",) if _installed("torch") else ("onnx",)
 
 
 def missing_extra(command: str, error: ModuleNotFoundError) -> MissingExtra | None:

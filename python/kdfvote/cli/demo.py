@@ -43,8 +43,10 @@ def add_arguments(demo: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     if args.fields == "trained" and not args.fields_only:
-        _extras.check("demo", ("torch", "geometry"))
-        from ..swab_demo import DEMO_SEED, run_swab_demo
+        # the shipped model runs in torch, or without it in onnxruntime (its ONNX file)
+        net = _extras.network_extras()
+        _extras.check("demo", (*net, "geometry") if net == ("torch",) else net)
+        from .demo_swab import DEMO_SEED, run_swab_demo
 
         out = args.out if args.out is not None else "kdfvote-demo"
         seed = DEMO_SEED if args.seed is None else args.seed
@@ -53,7 +55,7 @@ def run(args: argparse.Namespace) -> int:
         return 0 if res["mean"] else 1
     if not args.fields_only:
         _extras.check("demo --fields synthetic", ("geometry",))
-        from ..demo import run_demo
+        from .demo_synthetic import run_demo
 
         res = run_demo(args.seed or 0, args.sigma, args.outliers, args.out or "kdfvote-demo.png")
         print(res["report"])

@@ -4,10 +4,10 @@ Each scene is rendered fresh (``SwabDataset`` with a seed the training never use
 :meth:`kdfvote.pipeline.PoseEstimator.pretrained` ("swab"), and scored against its ground truth:
 the keypoint error (voted vs true, px) and the 2D projection error of the swab's mesh between the
 estimated and the true pose, both with the canonical roll (the swab's keypoints lie on its axis, so
-the roll is not observable; :mod:`kdfvote.axial`). One PNG per scene, laid out like the paper's
-Fig. 5: the image; keypoint 0's ground-truth and predicted distance field; the voted (dots) vs
-true (rings) keypoints; the true (white) and estimated (green) pose as the projected axis and the
-mesh's outline points.
+the roll is not observable; :mod:`kdfvote.geometry.axial`). One PNG per scene, laid out like the
+paper's Fig. 5, each panel titled: the image; keypoint 0's ground-truth and predicted distance
+field; the voted (dots) vs true (rings) keypoints; the true pose (the mesh's silhouette filled in
+magenta) against the estimate (its outline in cyan), with legends.
 """
 
 from __future__ import annotations
@@ -17,6 +17,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from .._checks import is_int
 
 __all__ = ["DEMO_SEED", "run_swab_demo", "scene_errors"]
 
@@ -30,9 +32,9 @@ def scene_errors(
     pose, item: dict[str, Any], mesh_points: np.ndarray, keypoints_3d: np.ndarray
 ) -> dict[str, float]:
     """Keypoint errors and the roll-invariant 2D projection error of one estimate."""
-    from .evaluation.metrics import proj
-    from .geometry import project
-    from .geometry.axial import canonical_roll
+    from ..evaluation.metrics import proj
+    from ..geometry import project
+    from ..geometry.axial import canonical_roll
 
     Rg, tg = canonical_roll(item["R"], item["t"], keypoints_3d)
     Re, te = canonical_roll(pose.R, pose.t, keypoints_3d)
@@ -48,10 +50,11 @@ def scene_errors(
     }
 
 
-def _figure(item, pred, pose, keypoints_3d, mesh_points) -> np.ndarray:
-    from . import viz
-    from .geometry import project
-    from .kdf import field
+def _figure(item, pred, pose, mesh) -> np.ndarray:
+    """Five titled panels: the image; keypoint 0's true and predicted field; the voted vs true
+    keypoints; the true pose (filled) against the estimate (outlined), with legends."""
+    from .. import viz
+    from ..kdf import field
 
     img = item["image"]
     h, w = img.shape[:2]
@@ -60,27 +63,20 @@ def _figure(item, pred, pose, keypoints_3d, mesh_points) -> np.ndarray:
     gt_heat = viz.field_heatmap(gt)
     pr_heat = viz.field_heatmap(pred.distances[0][0], mask if mask.any() else None)
     kp = viz.draw_keypoints(img, pose.keypoints_2d, truth=item["keypoints_2d"])
-
-    def outline(R, t, rgb, pic):
-        import cv2
-
-        uv = project(mesh_points[:: max(1, len(mesh_points) // 400)], item["K"], R, t)
-        for x, y in uv:
-            cv2.circle(pic, (int(round(x)), int(round(y))), 1, rgb, -1, cv2.LINE_AA)
-        ends = project(keypoints_3d[[0, -1]], item["K"], R, t)
-        cv2.line(
-            pic,
-            tuple(int(round(v)) for v in ends[0]),
-            tuple(int(round(v)) for v in ends[1]),
-            rgb,
-            1,
-            cv2.LINE_AA,
-        )
-        return pic
-
-    pose_pic = outline(item["R"], item["t"], (255, 255, 255), img.copy())
-    pose_pic = outline(pose.R, pose.t, (0, 255, 0), pose_pic)
-    return viz.grid([img, gt_heat, pr_heat, kp, pose_pic], cols=5)
+    white = (255, 255, 255)
+    kp = viz.draw_legend(kp, [(white, "voted", "dot"), (white, "true", "ring")])
+    truth = viz.silhouette(mesh, item["K"], item["R"], item["t"], h, w)
+    est = viz.silhouette(mesh, item["K"], pose.R, pose.t, h, w)
+    pic = viz.draw_outline(viz.fill_silhouette(img, truth), est, rgb=viz.ESTIMATE, thickness=1)
+    pic = viz.draw_legend(pic, [(viz.TRUTH, "true pose"), (viz.ESTIMATE, "estimate", "outline")])
+    panels = [
+        (img, "image"),
+        (gt_heat, "true field, keypoint 0"),
+        (pr_heat, "predicted field"),
+        (kp, "votes: keypoints"),
+        (pic, "pose"),
+    ]
+    return viz.grid([viz.titled(p, title) for p, title in panels], cols=5)
 
 
 def run_swab_demo(
@@ -108,11 +104,11 @@ def run_swab_demo(
 
     from tqdm.auto import tqdm
 
-    from . import viz
-    from .data.toy import SwabDataset
-    from .pipeline import PoseEstimator
+    from .. import viz
+    from ..data.toy import SwabDataset
+    from ..pipeline import PoseEstimator
 
-    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+    if not is_int(n) or n < 1:
         raise ValueError(f"n: expected an int >= 1, got {n!r}")
     est = PoseEstimator.pretrained("swab") if estimator is None else estimator
     if hasattr(est, "network"):
@@ -129,7 +125,9 @@ def run_swab_demo(
         f"{'scene':>5} {'2D proj px':>11} {'kp median px':>13} {'kp max px':>10} {'ms':>6}",
     ]
     for i, item in enumerate(
-        tqdm(ds, total=len(ds), desc="demo", disable=not progress, leave=False)
+        # no bar where stderr is not a terminal (a log file, a pipe): no bar text lands
+        # among the report's lines there
+        tqdm(ds, total=len(ds), desc="demo", disable=None if progress else True, leave=False)
     ):
         t0 = time.perf_counter()
         try:
@@ -151,7 +149,7 @@ def run_swab_demo(
         if folder is not None:
             path = viz.save_png(
                 folder / f"scene_{i}.png",
-                _figure(item, pred, pose, ds.keypoints_3d, ds.mesh.vertices),
+                _figure(item, pred, pose, ds.mesh),
             )
             pictures.append(str(path))
     ok = [s for s in scenes if "error" not in s]
@@ -165,7 +163,7 @@ def run_swab_demo(
     if pictures:
         lines.append(
             f"wrote {len(pictures)} pictures to {folder}/ (image | keypoint 0: true field | "
-            "predicted field | keypoints voted (dots) vs true (rings) | pose true (white) vs "
-            "estimated (green))"
+            "predicted field | keypoints voted (dots) vs true (rings) | pose true (magenta "
+            "fill) vs estimated (cyan outline))"
         )
     return {"scenes": scenes, "mean": mean, "pictures": pictures, "report": "\n".join(lines)}

@@ -53,17 +53,17 @@ def demo_object():
     v = np.asarray(mesh.vertices, dtype=np.float64)
     lo, hi = v.min(0), v.max(0)
     colors = (0.25 + 0.7 * (v - lo) / (hi - lo)).astype(np.float32)
-    from .data.mesh import Mesh
+    from ..data.mesh import Mesh
 
     return Mesh(v, np.asarray(mesh.faces), colors)
 
 
 def make_scene(seed: int = 0, *, sigma: float = 1.0, outliers: float = 0.1) -> Scene:
     """Render the demo object in a random pose and corrupt its ground-truth fields."""
-    from .data.render import render
-    from .geometry import random_rotation
-    from .kdf import field
-    from .keypoints import pvnet_keypoints
+    from ..data.render import render
+    from ..geometry import random_rotation
+    from ..kdf import field
+    from ..keypoints import pvnet_keypoints
 
     rng = np.random.default_rng(seed)
     mesh = demo_object()
@@ -107,9 +107,9 @@ def run_demo(
         --fields synthetic`` prints (the scene, a table of true vs voted keypoints, the pose's
         errors, the picture written).
     """
-    from . import viz
-    from .evaluation import metrics
-    from .pipeline import pose_from_fields
+    from .. import viz
+    from ..evaluation import metrics
+    from ..pipeline import pose_from_fields
 
     s = make_scene(seed, sigma=sigma, outliers=outliers)
     lines = [
@@ -151,7 +151,8 @@ def run_demo(
     if out is not None:
         path = viz.save_png(out, _picture(s, pose))
         lines.append(
-            f"wrote {path} (left: true box white, estimate green, keypoints voted vs true; "
+            f"wrote {path} (left: true pose filled magenta, estimate outlined cyan, keypoints "
+            f"voted vs true; "
             f"right: keypoint 0's field with its iso-distance rings)"
         )
     log.debug("demo scene %d: ADD %.2f mm", seed, res["add_mm"])
@@ -160,11 +161,12 @@ def run_demo(
 
 
 def _picture(s: Scene, pose, size: int = 360) -> np.ndarray:
-    """Two panels zoomed on the object: the render with the true (white) and estimated (green)
-    boxes and keypoints (dots voted, rings true); keypoint 0's field with its rings."""
+    """Two titled panels zoomed on the object: the render with the true pose (the silhouette
+    filled) against the estimate (its outline), the voted (dots) vs true (rings) keypoints and a
+    legend; keypoint 0's field with its iso-distance rings."""
     import cv2
 
-    from . import viz
+    from .. import viz
 
     ys, xs = np.nonzero(s.mask)
     half = 0.7 * max(xs.max() - xs.min(), ys.max() - ys.min()) + 20
@@ -179,13 +181,16 @@ def _picture(s: Scene, pose, size: int = 360) -> np.ndarray:
     def pts(p):
         return p * scale - scale * np.array([x0, y0])
 
-    pic = viz.overlay_mask(
-        zoom(s.image), zoom(s.mask.astype(np.uint8), cv2.INTER_NEAREST) > 0, alpha=0.2
-    )
-    corners = viz.box_corners(s.points)
-    pic = viz.draw_box(pic, K, s.R, s.t, corners, rgb=(255, 255, 255), thickness=1)
-    pic = viz.draw_box(pic, K, pose.R, pose.t, corners, rgb=(0, 255, 0))
+    mesh = demo_object()
+    pic = viz.fill_silhouette(zoom(s.image), viz.silhouette(mesh, K, s.R, s.t, size, size))
+    pic = viz.draw_outline(pic, viz.silhouette(mesh, K, pose.R, pose.t, size, size))
     pic = viz.draw_keypoints(pic, pts(pose.keypoints_2d), truth=pts(s.keypoints_2d))
+    white = (255, 255, 255)
+    legend = [(viz.TRUTH, "true pose"), (viz.ESTIMATE, "estimate", "outline")]
+    pic = viz.draw_legend(pic, [*legend, (white, "voted", "dot"), (white, "true", "ring")])
     heat = zoom(viz.field_heatmap(s.distances[0], s.mask), cv2.INTER_NEAREST)
     heat = viz.draw_keypoints(heat, pts(pose.keypoints_2d[:1]), truth=pts(s.keypoints_2d[:1]))
-    return viz.grid([pic, heat], cols=2)
+    return viz.grid(
+        [viz.titled(pic, "pose: true vs estimate"), viz.titled(heat, "field of keypoint 0")],
+        cols=2,
+    )

@@ -8,7 +8,7 @@ import argparse
 from . import _extras
 from ._args import add_no_progress
 
-EXTRAS = ("torch",)  # the checkpoint's network; --onnx needs the onnx extra too
+EXTRAS = ("torch",)  # the checkpoint's network; --onnx needs the export extra too
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -35,7 +35,7 @@ def run(args: argparse.Namespace) -> int:
     if not args.onnx and not args.weights_only:
         raise SystemExit("kdfvote export: give --onnx OUT.onnx and/or --weights-only OUT.pt")
     if args.onnx:
-        _extras.check("export --onnx", ("onnx",))
+        _extras.check("export --onnx", ("export", "onnx"))
     if args.onnx:
         path = export_onnx(args.checkpoint, args.onnx, opset=args.opset)
         print(f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB)")

@@ -1,6 +1,16 @@
-"""``kdfvote predict``: poses of the object in image files, with a checkpoint or an ONNX model
-(:class:`kdfvote.pipeline.PoseEstimator`); ``poses.json``, a picture per image, a BOP CSV.
+"""``kdfvote predict``: poses of the object in image files, a video, a folder of frames or a
+camera, with a checkpoint, an exported ONNX model or a shipped model by name
+(:class:`kdfvote.pipeline.PoseEstimator`).
 
+- images: ``poses.json``, one ``*_pose.png`` per image and optionally a BOP CSV in ``--out``;
+- ``--video IN`` (a video file or a folder of frames) or ``--camera N``: every frame with its
+  pose drawn (the model's outline, or the box of its keypoints, and its axes) to ``--out`` (a
+  video file, or a folder of PNGs), the poses per frame as JSON (``--poses``, default beside
+  ``--out``) and optionally a BOP CSV (``im_id`` = the frame's index); the frames per second at
+  the end.
+
+Every input is checked before any work (a missing image, an unreadable video, a bad ``--K``:
+one error, nothing written). Files are written atomically (a temporary name, then a rename).
 The per-image results go to stdout; an image that gives no pose is a warning on stderr (the
 others are still written) and makes the exit status 1.
 """
@@ -12,6 +22,7 @@ import json
 import logging
 import os
 import time
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -19,24 +30,42 @@ import numpy as np
 
 from .._usage import UsageError
 from . import _extras
-from ._args import add_no_progress
+from ._args import add_no_progress, positive_int
 
-EXTRAS = ("geometry",)  # OpenCV reads the images; the model needs torch (or onnx for .onnx)
+EXTRAS: tuple[str, ...] = ()  # checked in run(): the model's runtime, OpenCV and tqdm
 
 log = logging.getLogger("kdfvote.cli.predict")
+
+#: What a folder of frames may hold (sorted by name) and what ``--out`` may write a video as.
+FRAME_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
+VIDEO_CODECS = {".mp4": "mp4v", ".avi": "MJPG", ".mkv": "mp4v"}
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "checkpoint",
-        help="a kdfvote checkpoint (.pt, also --weights-only exports) "
-        "or an exported ONNX model (.onnx, run with onnxruntime)",
+        metavar="MODEL",
+        help="a kdfvote checkpoint (.pt, also --weights-only exports), an exported ONNX model "
+        "(.onnx, run with onnxruntime, no torch) or a shipped model's name (swab)",
     )
-    p.add_argument("images", nargs="+", help="RGB image files")
+    p.add_argument("images", nargs="*", help="RGB image files")
     p.add_argument(
         "--K", required=True, help="camera intrinsics: fx,fy,cx,cy or a JSON file with cam_K (BOP)"
     )
-    p.add_argument("--out", default="predictions", help="output folder (JSON + PNG)")
+    src = p.add_mutually_exclusive_group()
+    src.add_argument("--video", default=None, help="a video file or a folder of frames")
+    src.add_argument("--camera", type=int, default=None, help="live: OpenCV camera index N")
+    p.add_argument(
+        "--out",
+        default=None,
+        help="images: output folder (default predictions/); --video / --camera: the video to "
+        "write (.mp4, .avi, .mkv) or a folder of PNG frames (default: <input>_poses.mp4)",
+    )
+    p.add_argument(
+        "--poses", default=None, help="--video / --camera: the per-frame poses JSON file"
+    )
+    p.add_argument("--max-frames", type=positive_int, default=None, help="stop after N frames")
+    p.add_argument("--mesh", default=None, help="the object's mesh (.ply, .obj) for outlines")
     p.add_argument("--device", default="cpu")
     p.add_argument(
         "--roi",
@@ -70,9 +99,9 @@ def _parse_roi(spec: str) -> tuple[float, float, float, float]:
     try:
         x, y, w, h = (float(v) for v in spec.split(","))
     except ValueError:
-        raise ValueError(f"--roi: expected x,y,w,h (4 numbers), got {spec!r}") from None
+        raise UsageError(f"--roi: expected x,y,w,h (4 numbers), got {spec!r}") from None
     if not (w > 0 and h > 0) or not all(np.isfinite([x, y, w, h])):
-        raise ValueError(f"--roi: expected finite x, y and positive w, h, got {spec!r}")
+        raise UsageError(f"--roi: expected finite x, y and positive w, h, got {spec!r}")
     return x, y, w, h
 
 
@@ -126,14 +155,103 @@ def _read_K(spec: str) -> np.ndarray:
         raise UsageError(str(e)) from e
 
 
+def _quiet_cv2():
+    """OpenCV, with its own log lines (``imread_(...): can't open/read file``) silenced: the
+    command says what went wrong itself."""
+    os.environ.setdefault("OPENCV_LOG_LEVEL", "ERROR")
+    import cv2
+
+    try:
+        cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_ERROR)
+    except AttributeError:  # pragma: no cover - an OpenCV build without the logging module
+        pass
+    return cv2
+
+
+def _unreadable_image(cv2, path: str) -> str | None:
+    if not os.path.exists(path):
+        return "no such file"
+    if not os.path.isfile(path):
+        return "not a file"
+    if not os.access(path, os.R_OK):
+        return "not readable"
+    if not cv2.haveImageReader(path):
+        return "not an image OpenCV can read"
+    return None
+
+
+def _frames_in(folder: Path) -> list[Path]:
+    return sorted(f for f in folder.iterdir() if f.suffix.lower() in FRAME_SUFFIXES)
+
+
+def _check_inputs(args: argparse.Namespace, cv2) -> None:
+    """Every input, before anything is loaded or written: usage errors name all that is wrong."""
+    streaming = args.video is not None or args.camera is not None
+    if streaming and args.images:
+        raise UsageError("give image files, or --video / --camera, not both")
+    if not streaming and not args.images:
+        raise UsageError("give image files, --video IN or --camera N")
+    from ..weights import PRETRAINED
+
+    model = args.checkpoint
+    if not os.path.isfile(model) and model not in PRETRAINED:
+        raise UsageError(
+            f"MODEL: {model}: no such file, and not a shipped model ({', '.join(PRETRAINED)})"
+        )
+    bad = [(p, why) for p in args.images if (why := _unreadable_image(cv2, p))]
+    if bad:
+        listed = "; ".join(f"{p} ({why})" for p, why in bad[:5])
+        more = f" and {len(bad) - 5} more" if len(bad) > 5 else ""
+        raise UsageError(f"{len(bad)} of {len(args.images)} images cannot be read: {listed}{more}")
+    if args.video is not None:
+        _check_video(cv2, args.video)
+    if streaming and args.out is not None and Path(args.out).suffix:
+        if Path(args.out).suffix.lower() not in VIDEO_CODECS:
+            raise UsageError(
+                f"--out: {args.out}: expected a video file ({', '.join(VIDEO_CODECS)}) or a folder"
+            )
+    if args.mesh is not None and not os.path.isfile(args.mesh):
+        raise UsageError(f"--mesh: {args.mesh}: no such file")
+    if args.roi is not None and args.detections:
+        raise UsageError("give --roi or --detections, not both")
+    if args.detections and streaming:
+        raise UsageError("--detections needs image files (BOP paths), not --video / --camera")
+
+
+def _check_video(cv2, source: str) -> None:
+    path = Path(source)
+    if path.is_dir():
+        if not _frames_in(path):
+            raise UsageError(
+                f"--video: {source}: a folder with no frames ({', '.join(FRAME_SUFFIXES)})"
+            )
+        return
+    if not path.is_file():
+        raise UsageError(f"--video: {source}: no such file or folder")
+    cap = cv2.VideoCapture(str(path))
+    ok = cap.isOpened() and cap.read()[0]
+    cap.release()
+    if not ok:
+        raise UsageError(f"--video: {source}: OpenCV cannot read a frame of it")
+
+
 def _estimator(args: argparse.Namespace):
+    """The estimator for MODEL, its extras checked first (a path's runtime, or a name's)."""
+    from ..weights import PRETRAINED
+
+    model = str(args.checkpoint)
+    if model.endswith(".onnx"):
+        _extras.check("predict", ("onnx",))
+    elif not os.path.isfile(model) and model in PRETRAINED:
+        net = _extras.network_extras()
+        _extras.check("predict", (*net, "geometry") if net == ("torch",) else net)
+    else:
+        _extras.check("predict", ("torch", "geometry"))
     from ..pipeline import PoseEstimator
 
-    onnx = str(args.checkpoint).endswith(".onnx")
-    _extras.check("predict", ("onnx",) if onnx else ("torch",))
-    if onnx:
-        return PoseEstimator.from_onnx(args.checkpoint)
-    return PoseEstimator.from_checkpoint(args.checkpoint, device=args.device)
+    if not os.path.isfile(model):
+        return PoseEstimator.pretrained(model)
+    return PoseEstimator.from_checkpoint(model, device=args.device)
 
 
 def _detections(args: argparse.Namespace, obj_id: int | None):
@@ -150,9 +268,22 @@ def _detections(args: argparse.Namespace, obj_id: int | None):
     return load_detections(args.detections, best_only=not args.all_detections)
 
 
-def _entries(path, boxes, poses, frame_time, ids, rows: list) -> list[dict[str, Any]]:
+def _csv_row(ids: tuple[int, int, int | None], pose, frame_time: float) -> dict[str, Any]:
+    scene_id, im_id, obj_id = ids
+    return {
+        "scene_id": scene_id,
+        "im_id": im_id,
+        "obj_id": obj_id or 0,
+        "score": pose.confidence,  # the pose's confidence (docs/pipeline.md)
+        "R": pose.R,
+        "t": pose.t,
+        "time": frame_time,
+    }
+
+
+def _entries(path, boxes, poses, frame_time, ids, rows: list, say) -> list[dict[str, Any]]:
     """``poses.json``'s entries of one image (a pose or an error per box); the poses' CSV rows
-    are appended to ``rows``."""
+    are appended to ``rows``; ``say`` prints a result line (clear of the progress bar)."""
     entries = []
     for (box, _, _), pose in zip(boxes, poses, strict=True):
         roi = None if box is None else np.asarray(box).tolist()
@@ -161,69 +292,91 @@ def _entries(path, boxes, poses, frame_time, ids, rows: list) -> list[dict[str, 
             log.warning("%s: no pose (%s)", path, pose)
             continue
         entries.append({**pose.to_dict(), "time": frame_time, "roi": roi})
-        scene_id, im_id, obj_id = ids
-        rows.append(
-            {
-                "scene_id": scene_id,
-                "im_id": im_id,
-                "obj_id": obj_id or 0,
-                "score": pose.score,
-                "R": pose.R,
-                "t": pose.t,
-                "time": frame_time,
-            }
-        )
-        print(f"{path}: t = {np.round(pose.t, 1).tolist()}")
+        rows.append(_csv_row(ids, pose, frame_time))
+        say(f"{path}: t = {np.round(pose.t, 1).tolist()}, confidence {pose.confidence:.2f}")
     return entries
 
 
-def _picture(out: Path, path: str, rgb, K, poses, keypoints_3d) -> None:
-    from .. import viz
+class _Drawing:
+    """How poses are drawn: the object's mesh outline (``--mesh``, or the swab's for the swab
+    model) or the box / line of its keypoints, and the model axes."""
 
-    good = [p for p in poses if not isinstance(p, Exception)]
-    if good:
+    def __init__(self, args: argparse.Namespace, est) -> None:
+        self.keypoints_3d = est.keypoints_3d
+        self.mesh = None
+        name = ((getattr(est.model, "checkpoint_meta", None) or {}).get("object") or {}).get("name")
+        if args.mesh is not None:
+            from ..data.mesh import load_mesh
+
+            self.mesh = load_mesh(args.mesh)
+        elif name == "swab":
+            from ..data.toy import swab_mesh
+
+            self.mesh = swab_mesh()
+
+    def __call__(self, rgb: np.ndarray, K: np.ndarray, poses: list, text: str | None = None):
+        from .. import viz
+
         pic = rgb
-        for pose in good:
-            pic = viz.draw_box(pic, K, pose.R, pose.t, viz.box_corners(keypoints_3d))
-            pic = viz.draw_keypoints(pic, pose.keypoints_2d)
-        viz.save_png(out / (Path(path).stem + "_pose.png"), pic)
+        for pose in poses:
+            if isinstance(pose, Exception):
+                continue
+            pic = viz.draw_pose(
+                pic, K, pose.R, pose.t, mesh=self.mesh, keypoints_3d=self.keypoints_3d
+            )
+            pic = viz.draw_keypoints(pic, pose.keypoints_2d, labels=False, radius=2)
+        if text is not None:
+            pic = viz.draw_legend(pic, [((255, 255, 255), text, "none")])
+        return pic
 
 
-def run(args: argparse.Namespace) -> int:
-    """``kdfvote predict``: every image is tried; ``poses.json`` records each pose or error.
+class _Warnings:
+    """The estimator's warnings (an image unlike the training views), each said once on stderr
+    as a plain line instead of Python's warning format."""
 
-    Returns 0 when every image gave a pose, 1 when any failed (the others are still written).
-    """
+    def __init__(self) -> None:
+        self.seen: set[str] = set()
+
+    def call(self, fn, *a, **kw):
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            try:
+                return fn(*a, **kw)
+            finally:
+                for w in caught:
+                    msg = str(w.message)
+                    if msg not in self.seen:
+                        self.seen.add(msg)
+                        log.warning("warning: %s", msg)
+
+
+def _estimate_boxes(est, rgb, K, boxes, said: _Warnings) -> list:
+    poses: list = []
+    for box, _, _ in boxes:
+        try:
+            poses.append(said.call(est.estimate, rgb, K, roi=box))
+        except (ValueError, RuntimeError) as e:  # no object, too few keypoints: go on
+            poses.append(e)
+    return poses
+
+
+def _run_images(args, est, K, roi, obj_id, dets, draw: _Drawing, out: Path) -> int:
     import cv2
     from tqdm.auto import tqdm
 
+    from .. import viz
     from .._io import atomic_write
 
-    roi = _parse_roi(args.roi) if args.roi else None
-    if roi is not None and args.detections:
-        raise SystemExit("kdfvote predict: give --roi or --detections, not both")
-    K = _read_K(args.K)  # usage errors before anything is loaded
-    est = _estimator(args)
-    obj_id = args.obj_id
-    if obj_id is None:
-        net = getattr(est, "model", None)
-        obj_id = _checkpoint_obj_id(getattr(net, "checkpoint_meta", None) or {})
-    dets = _detections(args, obj_id)
-    if args.csv and obj_id is None:
-        raise SystemExit(
-            "kdfvote predict: --csv needs --obj-id (the checkpoint does not name a BOP object)"
-        )
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     results: dict[str, Any] = {}
     rows: list[dict[str, Any]] = []
     failed = 0
-    images = tqdm(args.images, desc="predict", disable=not args.progress, leave=False)
+    said = _Warnings()
+    images = tqdm(args.images, desc="predict", disable=None if args.progress else True, leave=False)
     for index, path in enumerate(images):
         bgr = cv2.imread(path, cv2.IMREAD_COLOR)
-        if bgr is None:  # recorded, not fatal: the other images' results are still written
+        if bgr is None:  # checked before; a file that changed or does not decode
             failed += 1
-            results[path] = {"error": "cannot read image (missing, unreadable or not an image)"}
+            results[path] = {"error": "cannot read image (unreadable or not an image)"}
             log.warning("%s: cannot read image", path)
             continue
         rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
@@ -235,29 +388,59 @@ def run(args: argparse.Namespace) -> int:
             ]
             if not boxes:
                 results[path] = {"error": "no detection of this object in this image"}
-                print(f"{path}: no detection of object {obj_id}")
+                tqdm.write(f"{path}: no detection of object {obj_id}")
                 continue
         t0 = time.perf_counter()
-        poses: list = []
-        for box, _, _ in boxes:
-            try:
-                poses.append(est.estimate(rgb, K, roi=box))
-            except (ValueError, RuntimeError) as e:  # no object, too few keypoints: go on
-                poses.append(e)
+        poses = _estimate_boxes(est, rgb, K, boxes, said)
         frame_time = time.perf_counter() - t0 + max(b[2] for b in boxes)
-        entries = _entries(path, boxes, poses, frame_time, (scene_id, im_id, obj_id), rows)
+        ids = (scene_id, im_id, obj_id)
+        entries = _entries(path, boxes, poses, frame_time, ids, rows, tqdm.write)
         if all(isinstance(p, Exception) for p in poses):
             failed += 1
         results[path] = entries if args.all_detections else entries[0]
-        _picture(out, path, rgb, K, poses, est.keypoints_3d)
+        if not all(isinstance(p, Exception) for p in poses):
+            viz.save_png(out / (Path(path).stem + "_pose.png"), draw(rgb, K, poses))
     atomic_write(out / "poses.json", json.dumps(results, indent=2))
     print(
         f"wrote {out / 'poses.json'}"
         + (f"; {failed} of {len(args.images)} images failed" if failed else "")
     )
-    if args.csv:
+    _write_csv(args.csv, rows)
+    return 1 if failed else 0
+
+
+def _write_csv(path: str | None, rows: list[dict[str, Any]]) -> None:
+    if path:
         from ..evaluation.bop_files import write_bop_csv
 
-        write_bop_csv(args.csv, rows)
-        print(f"wrote {args.csv}")
-    return 1 if failed else 0
+        write_bop_csv(path, rows)
+        print(f"wrote {path}")
+
+
+def run(args: argparse.Namespace) -> int:
+    """``kdfvote predict``: every input is checked first; then images, or a video's frames.
+
+    Returns 0 when every image (frame) gave a pose, 1 when any failed (the others are still
+    written).
+    """
+    cv2 = _quiet_cv2()
+    _check_inputs(args, cv2)
+    K = _read_K(args.K)  # usage errors before anything is loaded
+    roi = _parse_roi(args.roi) if args.roi else None
+    est = _estimator(args)
+    obj_id = args.obj_id
+    if obj_id is None:
+        obj_id = _checkpoint_obj_id(getattr(est.model, "checkpoint_meta", None) or {})
+    if args.csv and obj_id is None:
+        raise SystemExit(
+            "kdfvote predict: --csv needs --obj-id (the checkpoint does not name a BOP object)"
+        )
+    dets = _detections(args, obj_id)
+    draw = _Drawing(args, est)
+    if args.video is not None or args.camera is not None:
+        from .predict_video import run_stream
+
+        return run_stream(args, est, K, roi, obj_id, draw, _Warnings())
+    out = Path(args.out or "predictions")
+    out.mkdir(parents=True, exist_ok=True)
+    return _run_images(args, est, K, roi, obj_id, dets, draw, out)
