@@ -458,3 +458,168 @@ class TestStereoPose:
     def test_exception(self):
         with pytest.raises(ValueError, match="model_keypoints"):
             stereo_pose([[100.0, 5], [50, 5]], [[90.0, 5], [40, 5]], np.ones((3, 3)), 1, 1, 0, 0, 1)
+
+
+# ------------------------------------------------------ silent results: magnitudes, degenerate
+
+
+class TestPnPMagnitudes:
+    """Model units of any size give the same pose (solved at unit scale); pixels and K beyond
+    MAX_PIXEL, or a solver that returns NaN, are errors, never a pose."""
+
+    @pytest.mark.parametrize("scale", [1e-150, 1e-6, 1e6, 1e150])
+    @pytest.mark.parametrize(
+        "kw",
+        [{}, {"method": "sqpnp"}, {"method": "ap3p"}, {"method": "iterative"}, {"ransac": True}],
+    )
+    def test_object_points_of_any_magnitude(self, scale, kw):
+        X, R, t, uv = _scene(9)
+        Rs, ts = solve_pnp(X * scale, uv, K_LMO, **kw)
+        assert _rot_err_deg(Rs, R) < 1e-6
+        np.testing.assert_allclose(ts / scale, t, rtol=1e-8)
+
+    @pytest.mark.parametrize("scale", [1e-150, 1e150])
+    def test_weighted_of_any_magnitude(self, scale):
+        X, R, t, uv = _scene(9)
+        cov = np.tile(np.eye(2), (9, 1, 1))
+        Rs, ts = solve_pnp(X * scale, uv, K_LMO, weights=cov)
+        assert _rot_err_deg(Rs, R) < 1e-6
+        np.testing.assert_allclose(ts / scale, t, rtol=1e-8)
+        start = _rot([0.05, -0.03, 0.02]) @ R
+        Rr, tr = refine_pnp_weighted(X * scale, uv, K_LMO, start, (t + 5.0) * scale, cov)
+        assert _rot_err_deg(Rr, R) < 1e-6
+        np.testing.assert_allclose(tr / scale, t, rtol=1e-8)
+
+    def test_pixels_and_K_beyond_the_limit(self):
+        from kdfvote.geometry import MAX_PIXEL
+
+        X, R, t, uv = _scene(9)
+        with pytest.raises(ValueError, match="image_points must be pixel coordinates"):
+            solve_pnp(X, uv * 1e150, K_LMO)
+        with pytest.raises(ValueError, match="image_points must be pixel coordinates"):
+            solve_pnp(X, uv + 2 * MAX_PIXEL, K_LMO)
+        with pytest.raises(ValueError, match="K must hold pixel values"):
+            solve_pnp(X, uv, np.diag([1e150, 1e150, 1.0]))
+        cov = np.tile(np.eye(2), (9, 1, 1))
+        with pytest.raises(ValueError, match="image_points must be pixel coordinates"):
+            refine_pnp_weighted(X, uv * 1e150, K_LMO, R, t, cov)
+
+    def test_non_finite_inputs_name_themselves(self):
+        X, R, t, uv = _scene(9)
+        for bad in (np.nan, np.inf):
+            K = K_LMO.copy()
+            K[0, 2] = bad
+            with pytest.raises(ValueError, match="K must be finite"):
+                solve_pnp(X, uv, K)
+            Xb, uvb = X.copy(), uv.copy()
+            Xb[3, 1], uvb[2, 0] = bad, bad
+            with pytest.raises(ValueError, match="object_points must be finite"):
+                solve_pnp(Xb, uv, K_LMO)
+            with pytest.raises(ValueError, match="image_points must be finite"):
+                solve_pnp(X, uvb, K_LMO)
+
+    def test_a_nan_solution_is_an_error_not_a_pose(self, monkeypatch):
+        X, _, _, uv = _scene(9)
+        nan = np.full((3, 1), np.nan)
+        monkeypatch.setattr(cv2, "solvePnP", lambda *a, **k: (True, nan, nan))
+        with pytest.raises(ValueError, match="no finite pose"):
+            solve_pnp(X, uv, K_LMO, refine=False)
+
+    def test_an_opencv_error_is_a_runtime_error(self, monkeypatch):
+        X, _, _, uv = _scene(9)
+
+        def fail(*a, **k):
+            raise cv2.error("boom")
+
+        monkeypatch.setattr(cv2, "solvePnP", fail)
+        with pytest.raises(RuntimeError, match="OpenCV's sqpnp solver failed"):
+            solve_pnp(X, uv, K_LMO, method="sqpnp")
+
+
+class TestRefinePnpWeightedStart:
+    def test_the_start_must_be_a_rotation_and_finite(self):
+        X, R, t, uv = _scene(9)
+        cov = np.tile(np.eye(2), (9, 1, 1))
+        with pytest.raises(ValueError, match="R must be a rotation matrix"):
+            refine_pnp_weighted(X, uv, K_LMO, 2 * R, t, cov)  # scaled: a plausible pose before
+        with pytest.raises(ValueError, match="R must be a rotation matrix"):
+            refine_pnp_weighted(X, uv, K_LMO, R * [1, 1, -1], t, cov)  # a reflection
+        with pytest.raises(ValueError, match="R must be finite"):
+            refine_pnp_weighted(X, uv, K_LMO, np.full((3, 3), np.nan), t, cov)
+        with pytest.raises(ValueError, match="t must be finite"):
+            refine_pnp_weighted(X, uv, K_LMO, R, [np.nan, 0, 800], cov)
+        with pytest.raises(ValueError, match="R must have shape"):
+            refine_pnp_weighted(X, uv, K_LMO, np.eye(2), t, cov)
+
+    @pytest.mark.parametrize("bad", [2.5, 10.0, None, 1 + 0j, True, np.array([10], object)])
+    def test_max_iter_must_be_an_integer(self, bad):
+        X, R, t, uv = _scene(9)
+        cov = np.tile(np.eye(2), (9, 1, 1))
+        with pytest.raises(TypeError, match="max_iter"):
+            refine_pnp_weighted(X, uv, K_LMO, R, t, cov, max_iter=bad)
+        with pytest.raises(ValueError, match="max_iter"):
+            refine_pnp_weighted(X, uv, K_LMO, R, t, cov, max_iter=0)
+        with pytest.raises(ValueError, match="tol"):
+            refine_pnp_weighted(X, uv, K_LMO, R, t, cov, tol=float("nan"))
+
+
+class TestProcrustesDegenerate:
+    def test_coincident_targets_are_an_error_not_a_rotation(self):
+        src = np.random.default_rng(0).normal(size=(6, 3))
+        with pytest.raises(ValueError, match="dst points are all coincident"):
+            procrustes(src, np.ones((6, 3)))  # was: the identity and the target's centre
+        with pytest.raises(ValueError, match="src points are all coincident"):
+            procrustes(np.ones((6, 3)), src)
+
+    def test_collinear_targets_of_planar_sources(self):
+        src = np.random.default_rng(0).normal(size=(6, 3))
+        line = np.outer(np.arange(6.0), [1.0, 2.0, 3.0])
+        with pytest.raises(ValueError, match="dst points are collinear while src spans a plane"):
+            procrustes(src, line)
+        R, t = procrustes(line, line + 1.0)  # a line onto a line stays a fit
+        np.testing.assert_allclose(R, np.eye(3), atol=1e-12)
+        np.testing.assert_allclose(t, [1.0, 1.0, 1.0], atol=1e-12)
+
+    @pytest.mark.parametrize("scale", [1e-200, 1e-100, 1e100, 1e200, 1e300])
+    def test_coordinates_of_any_magnitude(self, scale):
+        rng = np.random.default_rng(4)
+        src = rng.normal(size=(8, 3))
+        R, t = random_rotation(rng), rng.normal(size=3)
+        Rf, tf = procrustes(src * scale, (src @ R.T + t) * scale)
+        np.testing.assert_allclose(
+            Rf, R, atol=1e-9
+        )  # was the identity at 1e-200, an error at 1e200
+        np.testing.assert_allclose(tf / scale, t, atol=1e-9)
+
+    def test_translation_overflow(self):
+        spread = np.random.default_rng(0).normal(size=(6, 3)) * 1e306
+        # both sets are finite, the translation between them (-2e308) is not
+        with pytest.raises(ValueError, match="overflow"):
+            procrustes(spread + 1e308, spread - 1e308)
+
+
+class TestCheckRotations:
+    def test_accepts_rotations_and_rounded_annotations(self):
+        from kdfvote.geometry import check_rotations
+
+        R = random_rotation(np.random.default_rng(0))
+        np.testing.assert_array_equal(check_rotations(R), R)
+        assert check_rotations(np.stack([R, R.T])).shape == (2, 3, 3)
+        check_rotations(np.round(R, 3))  # three digits, as rounded annotations hold
+
+    @pytest.mark.parametrize(
+        "bad, what",
+        [
+            (2 * np.eye(3), "rotation matrix"),
+            (np.diag([1.0, 1.0, -1.0]), "rotation matrix"),
+            (np.full((3, 3), np.nan), "finite"),
+            (np.diag([1.0, 1.0, np.inf]), "finite"),
+            (np.eye(3) + 0j, "real numeric"),
+            (np.eye(4), "shape"),
+        ],
+    )
+    def test_rejects(self, bad, what):
+        from kdfvote.geometry import check_rotations
+
+        with pytest.raises(ValueError, match=what):
+            check_rotations(bad, "R")

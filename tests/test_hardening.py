@@ -19,9 +19,9 @@ import numpy as np
 import pytest
 
 import kdfvote
-from kdfvote import _core, reference
-from kdfvote.direction import direction_vote
-from kdfvote.voting import VoteResult
+from kdfvote import _core
+from kdfvote.voting import VoteResult, reference
+from kdfvote.voting.direction import direction_vote
 
 from conftest import require
 
@@ -55,7 +55,7 @@ class TestTrainingNeverDestroysARun:
         require("torch")
         require("torchvision")
         require("tqdm")
-        import kdfvote.train as T
+        import kdfvote.training as T
 
         self.T = T
 
@@ -648,9 +648,9 @@ class TestErrorsNameTheArgument:
     def test_singular_rotations_in_re(self):
         from kdfvote.evaluation.metrics import re
 
-        with pytest.raises(ValueError, match="R_gt is singular"):
+        with pytest.raises(ValueError, match="R_gt must be a rotation matrix"):
             re(np.eye(3), np.zeros((3, 3)))
-        with pytest.raises(ValueError, match=r"R_gt\[1\] is singular"):
+        with pytest.raises(ValueError, match=r"R_gt\[1\] must be a rotation matrix"):
             re(np.stack([np.eye(3)] * 2), np.stack([np.eye(3), np.zeros((3, 3))]))
 
     @pytest.mark.parametrize("scale", [1e-200, 1e155])

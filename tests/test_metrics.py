@@ -177,12 +177,12 @@ class TestAdi:
         assert M.add(Rz, np.zeros(3), np.eye(3), np.zeros(3), pts) == pytest.approx(2.0)
 
     def test_direction_is_gt_to_estimate(self):
-        # estimated points {0, 10}, GT points {0, 1} (in x): GT -> nearest estimate = (0 + 1) / 2;
-        # the other direction would give (0 + 9) / 2.
-        pts = np.array([[0.0, 0, 0], [1.0, 0, 0]])
-        scale_est = np.diag([10.0, 1, 1])  # not a rotation, but exercises the direction
-        got = M.adi(scale_est, np.zeros(3), np.eye(3), np.zeros(3), pts)
-        assert got == pytest.approx(0.5)
+        # points {0, 1, 10} on x; the estimate shifts them by 9: {9, 10, 19}. GT -> nearest
+        # estimate: 0 -> 9, 1 -> 9, 10 -> 10, mean 17 / 3; the other direction would give
+        # 9 -> 10, 10 -> 10, 19 -> 10, mean 10 / 3.
+        pts = np.array([[0.0, 0, 0], [1.0, 0, 0], [10.0, 0, 0]])
+        got = M.adi(np.eye(3), [9.0, 0, 0], np.eye(3), np.zeros(3), pts)
+        assert got == pytest.approx(17 / 3)
 
     def test_real_models(self):
         models = {i: _verts(i, "models_eval") for i in LMO_IDS}
@@ -361,15 +361,21 @@ class TestAddSAccuracy:
     def test_threshold(self):
         pts = np.random.default_rng(0).normal(size=(100, 3)) * 20
         d = 100.0
-        for shift, ok in ((9.9, True), (10.1, False)):
-            for sym in (False, True):
+        # ADD of a shift is the shift; ADD-S (nearest neighbours, ref_adi) is smaller: 10.1 mm
+        # fails under ADD and passes under ADD-S, 30 mm fails under both
+        for shift, ok_add, ok_adds in (
+            (9.9, True, True),
+            (10.1, False, True),
+            (30.0, False, False),
+        ):
+            t_est = np.array([shift, 0, 0])
+            adds = ref_adi(np.eye(3), t_est, np.eye(3), np.zeros(3), pts)
+            assert (adds < 0.1 * d) is ok_adds  # the case is what it says
+            for sym, ok in ((False, ok_add), (True, ok_adds)):
                 got = M.add_s_accuracy(
-                    np.eye(3), [shift, 0, 0], np.eye(3), np.zeros(3), pts, d, symmetric=sym
+                    np.eye(3), t_est, np.eye(3), np.zeros(3), pts, d, symmetric=sym
                 )
-                if sym:  # ADD-S <= ADD: a pass under ADD stays a pass
-                    assert got or not ok
-                else:
-                    assert got is ok
+                assert got is ok, (shift, sym)
 
     def test_eggbox_symmetric(self):
         info = _models_info()
@@ -450,3 +456,82 @@ class TestAuc:
             M.auc([1.0], 0.0)
         with pytest.raises(ValueError, match="non-negative"):
             M.auc([-1.0])
+
+
+class TestNoNaNOrPlausibleNumbers:
+    """NaN, inf and matrices that are not rotations never come out of a metric as a number."""
+
+    K = np.array([[500.0, 0, 320], [0, 500.0, 240], [0, 0, 1]])
+    PTS = np.random.default_rng(0).normal(size=(30, 3)) * 20
+    T = np.array([0.0, 0, 500])
+
+    @pytest.mark.parametrize("bad", [2 * np.eye(3), np.diag([1.0, 1, -1]), np.ones((3, 3))])
+    def test_rotations_must_be_rotations(self, bad):
+        # a scaled identity gave re = 0 deg, ADD / proj plausible numbers
+        with pytest.raises(ValueError, match="R_est must be a rotation matrix"):
+            M.re(bad, np.eye(3))
+        with pytest.raises(ValueError, match="R_gt must be a rotation matrix"):
+            M.re(np.eye(3), bad)
+        for fn, extra in ((M.add, ()), (M.adi, ()), (M.proj, (self.K,))):
+            with pytest.raises(ValueError, match="R_est must be a rotation matrix"):
+                fn(bad, self.T, np.eye(3), self.T, *extra, self.PTS)
+        with pytest.raises(ValueError, match=r"R_gt\[1\] must be a rotation matrix"):
+            M.add(np.eye(3), self.T, np.stack([np.eye(3), bad]), self.T, self.PTS)
+
+    def test_rounded_annotations_are_rotations(self):
+        from scipy.spatial.transform import Rotation
+
+        R = np.round(Rotation.from_rotvec([0.3, -1.2, 0.4]).as_matrix(), 3)
+        assert M.re(R, R) == pytest.approx(0.0, abs=0.1)
+
+    def test_nan_in_a_symmetry(self):
+        syms = [{"R": np.eye(3), "t": np.zeros((3, 1))}]
+        bad_t = [*syms, {"R": np.eye(3), "t": np.full((3, 1), np.nan)}]
+        bad_r = [*syms, {"R": np.full((3, 3), np.nan), "t": np.zeros((3, 1))}]
+        args = (np.eye(3), self.T, np.eye(3), self.T)
+        with pytest.raises(ValueError, match=r"syms\[1\]\['t'\] must be finite"):
+            M.mssd(*args, self.PTS, bad_t)  # was NaN
+        with pytest.raises(ValueError, match=r"syms\[1\]\['R'\] must be finite"):
+            M.mspd(*args, self.K, self.PTS, bad_r)
+        with pytest.raises(ValueError, match=r"syms\[1\]\['R'\] must be a rotation"):
+            M.proj_sym(*args, self.K, self.PTS, [*syms, {"R": 3 * np.eye(3), "t": np.zeros(3)}])
+
+    def test_overflow_is_an_error_not_inf(self):
+        # finite inputs whose error overflows float64
+        with pytest.raises(ValueError, match="add: the error is inf, not a finite number"):
+            M.add(np.eye(3), [1e308, 0, 0], np.eye(3), [-1e308, 0, 0], self.PTS)
+        with pytest.raises(ValueError, match="te: the error is inf"):
+            M.te([1.5e308, 0, 0], [-1.5e308, 0, 0])
+
+    def test_zero_depth_is_an_error_not_nan(self):
+        # a model point at the camera centre: its projection is undefined (was NaN)
+        pts = np.vstack([self.PTS, [[0.0, 0.0, -500.0]]])
+        with pytest.raises(ValueError, match="proj: the error is nan.*zero depth"):
+            M.proj(np.eye(3), self.T, np.eye(3), self.T + 1, self.K, pts)
+        with pytest.raises(ValueError, match="for pose 1"):
+            M.proj(
+                np.stack([np.eye(3)] * 2), [self.T + 1, self.T], np.eye(3), self.T + 1, self.K, pts
+            )
+
+    @pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf, -1.0])
+    def test_accuracy_curve_thresholds(self, bad):
+        with pytest.raises(ValueError, match="thresholds must be finite numbers >= 0"):
+            M.accuracy_curve([1.0, 2.0, 3.0], [2.0, bad])  # NaN gave 0 %, inf 100 %
+        np.testing.assert_allclose(M.accuracy_curve([1.0, np.nan, np.inf], [2.0]), [1 / 3])
+
+    def test_errors_minus_inf(self):
+        with pytest.raises(ValueError, match="errors must be non-negative"):
+            M.auc([1.0, -np.inf], 100.0)
+        with pytest.raises(ValueError, match="errors must be non-negative"):
+            M.accuracy_curve([-np.inf], [1.0])
+
+    @pytest.mark.parametrize(
+        "bad",
+        [np.eye(3) + 1j * np.eye(3), np.array([[1, 0, 0], [0, 1, 0], [0, 0, None]], object)],
+    )
+    def test_complex_and_object_inputs(self, bad):
+        # complex: the imaginary part was dropped (ADD 0.0); object: None became NaN
+        with pytest.raises(ValueError, match="R_est must be a real numeric array"):
+            M.add(bad, self.T, np.eye(3), self.T, self.PTS)
+        with pytest.raises(ValueError, match="pts must be a real numeric array"):
+            M.add(np.eye(3), self.T, np.eye(3), self.T, self.PTS + 0j)

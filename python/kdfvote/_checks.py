@@ -97,9 +97,13 @@ def _mask_u8(m: np.ndarray, name: str = "mask") -> np.ndarray:
 
 def _array(x: Any, name: str) -> np.ndarray:
     try:
-        return np.asarray(x, dtype=np.float64)
+        arr = np.asarray(x)
     except (TypeError, ValueError) as exc:
         raise ValueError(f"{name} must be a numeric array, got {type(x).__name__}") from exc
+    # complex (its imaginary part would be dropped), object (None would become NaN), strings
+    if arr.dtype.kind not in "biuf":
+        raise ValueError(f"{name} must be a real numeric array, got dtype {arr.dtype}")
+    return arr.astype(np.float64, copy=False)
 
 
 def _points(x: Any, name: str, dim: int, *, finite: bool = True) -> np.ndarray:

@@ -1,4 +1,4 @@
-"""Evaluation: pose-error metrics, the BOP challenge's files, the evaluation run, the paper's tables.
+"""Evaluation: pose errors, the BOP challenge's files, the evaluation run, the paper's tables.
 
 - :mod:`kdfvote.evaluation.metrics`: bop_toolkit's pose errors (``add``, ``adi``, ``proj``, ``re``,
   ``te``, ...) and the paper's accuracy helpers;

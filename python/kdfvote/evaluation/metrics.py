@@ -27,6 +27,7 @@ import numpy as np
 
 from .._checks import _array, _intrinsics, _points, _pose_stack, _positive
 from ..geometry.projection import _project_poses
+from ..geometry.rigid import check_rotations
 
 __all__ = [
     "LMO_SYMMETRIC_IDS",
@@ -56,6 +57,8 @@ _CHUNK = 1 << 22
 
 def _pair(R_est, t_est, R_gt, t_gt):
     """Validated (B,3,3),(B,3),(B,3,3),(B,3) stacks and whether the result is a scalar."""
+    check_rotations(R_est, "R_est")
+    check_rotations(R_gt, "R_gt")
     Re, tE, single_e = _pose_stack(R_est, t_est, "R_est", "t_est")
     Rg, tG, single_g = _pose_stack(R_gt, t_gt, "R_gt", "t_gt")
     try:
@@ -82,7 +85,17 @@ def _model(pts) -> np.ndarray:
     return arr
 
 
-def _out(values: np.ndarray, single: bool):
+def _out(values: np.ndarray, single: bool, what: str):
+    """The error (or errors), never NaN or inf: a non-finite one comes from inputs that overflow
+    float64 or from a point at zero depth (its projection is undefined)."""
+    if not np.all(np.isfinite(values)):
+        i = int(np.flatnonzero(~np.isfinite(values))[0])
+        where = "" if single else f" for pose {i}"
+        raise ValueError(
+            f"{what}: the error{where} is {values[i]}, not a finite number: the coordinates "
+            "overflow float64, or a model point lies at zero depth in a pose (its projection "
+            "is undefined)"
+        )
     return float(values[0]) if single else values
 
 
@@ -116,7 +129,7 @@ def add(R_est, t_est, R_gt, t_gt, pts):
     for s in _chunks(Re.shape[0], p.shape[0]):
         diff = _transform(p, Re[s], tE[s]) - _transform(p, Rg[s], tG[s])
         out[s] = np.linalg.norm(diff, axis=2).mean(axis=1)
-    return _out(out, single)
+    return _out(out, single, "add")
 
 
 def adi(R_est, t_est, R_gt, t_gt, pts):
@@ -142,7 +155,7 @@ def adi(R_est, t_est, R_gt, t_gt, pts):
         pts_gt = p @ Rg[i].T + tG[i]
         nn_dists, _ = cKDTree(pts_est).query(pts_gt, k=1)
         out[i] = nn_dists.mean()
-    return _out(out, single)
+    return _out(out, single, "adi")
 
 
 def add_s(R_est, t_est, R_gt, t_gt, pts, *, symmetric: bool = False):
@@ -176,9 +189,10 @@ def proj(R_est, t_est, R_gt, t_gt, K, pts):
     p = _model(pts)
     out = np.empty(Re.shape[0])
     for s in _chunks(Re.shape[0], p.shape[0]):
-        diff = _project_poses(p, Kf, Re[s], tE[s]) - _project_poses(p, Kf, Rg[s], tG[s])
-        out[s] = np.linalg.norm(diff, axis=2).mean(axis=1)
-    return _out(out, single)
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            diff = _project_poses(p, Kf, Re[s], tE[s]) - _project_poses(p, Kf, Rg[s], tG[s])
+            out[s] = np.linalg.norm(diff, axis=2).mean(axis=1)
+    return _out(out, single, "proj")
 
 
 def proj_sym(R_est, t_est, R_gt, t_gt, K, pts, syms):
@@ -198,16 +212,12 @@ def proj_sym(R_est, t_est, R_gt, t_gt, K, pts, syms):
     for Rs, ts in _syms(syms):
         e = proj(Re, tE, Rg @ Rs, (Rg @ ts.reshape(3) + tG), K, pts)
         best = np.minimum(best, np.atleast_1d(e))
-    return _out(best, single)
+    return _out(best, single, "proj_sym")
 
 
 def _rotations(R: Any, name: str) -> tuple[np.ndarray, bool]:
-    arr = _array(R, name)
-    if arr.shape == (3, 3):
-        return arr[None], True
-    if arr.ndim == 3 and arr.shape[1:] == (3, 3):
-        return arr, False
-    raise ValueError(f"{name} must have shape (3, 3) or (B, 3, 3), got {arr.shape}")
+    arr = check_rotations(R, name)
+    return (arr[None], True) if arr.ndim == 2 else (arr, False)
 
 
 def re(R_est, R_gt):
@@ -232,19 +242,13 @@ def re(R_est, R_gt):
         ) from exc
     Re = np.broadcast_to(Re, (b, 3, 3))
     Rg = np.broadcast_to(Rg, (b, 3, 3))
-    if not (np.all(np.isfinite(Re)) and np.all(np.isfinite(Rg))):
-        raise ValueError("R_est and R_gt must be finite (no NaN or inf)")
     out = np.empty(b)
     for i in range(b):
-        try:
-            inv = np.linalg.inv(Rg[i])
-        except np.linalg.LinAlgError:
-            where = f"R_gt[{i}]" if not sg else "R_gt"
-            raise ValueError(f"{where} is singular: expected a rotation matrix") from None
+        inv = np.linalg.inv(Rg[i])  # a checked rotation: never singular
         error_cos = float(0.5 * (np.trace(Re[i].dot(inv)) - 1.0))
         error_cos = min(1.0, max(-1.0, error_cos))
         out[i] = 180.0 * math.acos(error_cos) / np.pi
-    return _out(out, se and sg)
+    return _out(out, se and sg, "re")
 
 
 def te(t_est, t_gt):
@@ -261,12 +265,13 @@ def te(t_est, t_gt):
     b = _vectors(t_gt, "t_gt")
     single = a.shape[0] == 1 and b.shape[0] == 1 and _is_single(t_est) and _is_single(t_gt)
     try:
-        out = np.linalg.norm(b - a, axis=-1)
+        with np.errstate(over="ignore", invalid="ignore"):
+            out = np.linalg.norm(b - a, axis=-1)
     except ValueError as exc:
         raise ValueError(
             f"t_est and t_gt hold different numbers of translations: {a.shape[0]} and {b.shape[0]}"
         ) from exc
-    return _out(out, single)
+    return _out(out, single, "te")
 
 
 def _is_single(t: Any) -> bool:
@@ -426,11 +431,14 @@ def _syms(syms: Sequence[Mapping[str, Any]]) -> list[tuple[np.ndarray, np.ndarra
             raise ValueError(f"syms[{i}] must be a dict with 'R' and 't'") from exc
         if R.shape != (3, 3) or t.size != 3:
             raise ValueError(f"syms[{i}] must have R (3, 3) and t (3, 1), got {R.shape}, {t.shape}")
+        check_rotations(R, f"syms[{i}]['R']")
+        if not np.all(np.isfinite(t)):
+            raise ValueError(f"syms[{i}]['t'] must be finite (no NaN or inf)")
         out.append((R, t.reshape(3)))
     return out
 
 
-def _sym_max_errors(R_est, t_est, R_gt, t_gt, pts, syms, fn):
+def _sym_max_errors(R_est, t_est, R_gt, t_gt, pts, syms, fn, what: str):
     Re, tE, Rg, tG, single = _pair(R_est, t_est, R_gt, t_gt)
     p = _model(pts)
     sy = _syms(syms)
@@ -440,9 +448,10 @@ def _sym_max_errors(R_est, t_est, R_gt, t_gt, pts, syms, fn):
         for Rs, ts in sy:
             R_gt_sym = Rg[s] @ Rs
             t_gt_sym = Rg[s] @ ts + tG[s]
-            e = np.linalg.norm(est - fn(p, R_gt_sym, t_gt_sym), axis=2).max(axis=1)
+            with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+                e = np.linalg.norm(est - fn(p, R_gt_sym, t_gt_sym), axis=2).max(axis=1)
             out[s] = np.minimum(out[s], e)
-    return _out(out, single)
+    return _out(out, single, what)
 
 
 def mssd(R_est, t_est, R_gt, t_gt, pts, syms):
@@ -458,7 +467,7 @@ def mssd(R_est, t_est, R_gt, t_gt, pts, syms):
     Returns:
         float, or (B,) float64, in the model's units.
     """
-    return _sym_max_errors(R_est, t_est, R_gt, t_gt, pts, syms, _transform)
+    return _sym_max_errors(R_est, t_est, R_gt, t_gt, pts, syms, _transform, "mssd")
 
 
 def mspd(R_est, t_est, R_gt, t_gt, K, pts, syms):
@@ -478,7 +487,7 @@ def mspd(R_est, t_est, R_gt, t_gt, K, pts, syms):
     def fn(p, R, t):
         return _project_poses(p, Kf, R, t)
 
-    return _sym_max_errors(R_est, t_est, R_gt, t_gt, pts, syms, fn)
+    return _sym_max_errors(R_est, t_est, R_gt, t_gt, pts, syms, fn, "mspd")
 
 
 # --------------------------------------------------------------------------------------------
@@ -558,14 +567,20 @@ def accuracy_curve(errors, thresholds) -> np.ndarray:
     """Fraction of errors strictly below each threshold.
 
     Args:
-        errors: (N,) errors (NaN or inf count as failures).
-        thresholds: (T,) thresholds.
+        errors: (N,) errors >= 0 (NaN or +inf count as failures).
+        thresholds: (T,) finite thresholds >= 0.
 
     Returns:
         (T,) float64 in [0, 1].
+
+    Raises:
+        ValueError: a threshold that is NaN, inf or negative; a negative error.
     """
     e = _errors(errors)
     th = _array(thresholds, "thresholds").reshape(-1)
+    if not np.all(np.isfinite(th) & (th >= 0)):
+        bad = th[~(np.isfinite(th) & (th >= 0))][0]
+        raise ValueError(f"thresholds must be finite numbers >= 0, got {bad}")
     if e.size == 0:
         return np.zeros(th.shape)
     return (e[None, :] < th[:, None]).mean(axis=1)
@@ -619,9 +634,10 @@ def auc(errors, max_threshold: float = 100.0, *, method: str = "exact") -> float
 
 
 def _errors(errors) -> np.ndarray:
+    """Errors >= 0; NaN and +inf are failed estimates (they count as wrong), -inf is an error."""
     e = _array(errors, "errors").reshape(-1)
-    if np.any(e[np.isfinite(e)] < 0):
-        raise ValueError("errors must be non-negative")
+    if np.any(e[~np.isnan(e)] < 0):
+        raise ValueError("errors must be non-negative (NaN or +inf for a failed estimate)")
     return e
 
 

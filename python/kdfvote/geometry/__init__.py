@@ -15,14 +15,17 @@ keypoints lie on a symmetry axis), :mod:`.stereo` (triangulation, KeyPose's ster
 from __future__ import annotations
 
 from .._checks import check_intrinsics
-from .pnp import MAX_RANSAC_ITERATIONS, refine_pnp_weighted, solve_pnp
+from .pnp import MAX_PIXEL, MAX_RANSAC_ITERATIONS, refine_pnp_weighted, solve_pnp
 from .projection import project, reprojection_errors
-from .rigid import procrustes, random_rotation
+from .rigid import ROTATION_ATOL, check_rotations, procrustes, random_rotation
 from .stereo import stereo_pose, triangulate_stereo
 
 __all__ = [
+    "MAX_PIXEL",
     "MAX_RANSAC_ITERATIONS",
+    "ROTATION_ATOL",
     "check_intrinsics",
+    "check_rotations",
     "procrustes",
     "project",
     "random_rotation",

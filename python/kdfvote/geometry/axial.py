@@ -3,7 +3,8 @@
 Collinear keypoints fix five of the six degrees of freedom: the axis' direction (2) and position
 (3). The roll about the axis is unobservable from them, so :func:`solve_axis_pose` fixes it by one
 documented, canonical rule (:func:`canonical_roll`), and the metrics compare such poses up to the
-roll (:func:`kdfvote.evaluation.metrics.proj_sym`, ADD-S, or :func:`canonical_roll` applied to both poses).
+roll (:func:`kdfvote.evaluation.metrics.proj_sym`, ADD-S, or :func:`canonical_roll` applied to
+both poses).
 
 The canonical roll. Let ``u`` be the model's unit axis direction (from the first keypoint to the
 last) and ``e`` the model's reference direction perpendicular to it: the model's x axis made
