@@ -8,6 +8,7 @@ import json
 import os
 import subprocess
 import sys
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -430,3 +431,100 @@ def test_torchrun_shards_and_merges_the_csv(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir() if "rank" in p.name) == []  # shards merged
     recs = json.loads((tmp_path / "two.records.json").read_text())
     assert len(recs) == 6 and all(r["add_s"] for r in recs)
+
+
+def _swab_bop(root, n: int = 4, seed: int = 21):
+    """A BOP dataset of ``n`` toy swab scenes (obj_id 1, the swab mesh as its model): what the
+    shipped swab model was trained on, in the layout ``kdfvote eval`` reads."""
+    import cv2
+
+    from kdfvote.data.toy import SwabDataset
+
+    toy = SwabDataset(n, seed=seed)
+    mesh = toy.mesh
+    (root / "models").mkdir(parents=True)
+    lines = [
+        "ply",
+        "format ascii 1.0",
+        f"element vertex {len(mesh.vertices)}",
+        "property float x",
+        "property float y",
+        "property float z",
+        f"element face {len(mesh.faces)}",
+        "property list uchar int vertex_indices",
+        "end_header",
+        *(" ".join(f"{v:.9g}" for v in p) for p in mesh.vertices),
+        *("3 " + " ".join(str(int(i)) for i in f) for f in mesh.faces),
+    ]
+    (root / "models" / "obj_000001.ply").write_text("\n".join(lines) + "\n")
+    info = {"1": {"diameter": float(mesh.diameter)}}
+    (root / "models" / "models_info.json").write_text(json.dumps(info))
+    scene = root / "test" / "000001"
+    (scene / "rgb").mkdir(parents=True)
+    gt, cams = {}, {}
+    for i, item in enumerate(toy):
+        cv2.imwrite(str(scene / "rgb" / f"{i:06d}.png"), item["image"][..., ::-1])
+        gt[str(i)] = [
+            {"cam_R_m2c": item["R"].ravel().tolist(), "cam_t_m2c": item["t"].tolist(), "obj_id": 1}
+        ]
+        cams[str(i)] = {"cam_K": item["K"].ravel().tolist(), "depth_scale": 1.0}
+    (scene / "scene_gt.json").write_text(json.dumps(gt))
+    (scene / "scene_camera.json").write_text(json.dumps(cams))
+    return toy
+
+
+def test_cli_pretrained_writes_the_pose_confidence_as_the_score(tmp_path):
+    """``kdfvote eval --pretrained``: the CSV's score is each pose's Pose.confidence."""
+    from kdfvote.cli import main
+    from kdfvote.pipeline import PoseEstimator
+
+    toy = _swab_bop(tmp_path / "bop")
+    csv = tmp_path / "r.csv"
+    argv = ["eval", "--pretrained", "swab=1", "--bop", str(tmp_path / "bop"), "--boxes", "none"]
+    argv += ["--csv", str(csv), "--out", str(tmp_path / "rep"), "--no-progress"]
+    assert main(argv) == 0
+    rows = sorted(read_bop_csv(csv), key=lambda r: r["im_id"])
+    assert [r["im_id"] for r in rows] == list(range(len(toy)))
+    est = PoseEstimator.pretrained("swab")
+    want = [est.estimate(item["image"], item["K"]).confidence for item in toy]
+    scores = [r["score"] for r in rows]
+    np.testing.assert_allclose(scores, want, rtol=1e-12)
+    assert all(0.0 <= s <= 1.0 for s in scores) and len(set(scores)) > 1  # varies per pose
+
+
+def test_cli_pretrained_needs_an_object_id(tmp_path, capsys):
+    from kdfvote.cli import main
+
+    _swab_bop(tmp_path / "bop", n=1)
+    assert main(["eval", "--pretrained", "swab", "--bop", str(tmp_path / "bop")]) == 2
+    assert "--pretrained: expected NAME=OBJ_ID" in capsys.readouterr().err
+
+
+def test_scores_are_the_pose_confidence(tmp_path):
+    """evaluate(): a Pose's confidence is the CSV row's score; a hand-made Pose without one gets
+    kdfvote.pipeline.pose_confidence of its inlier ratios and used keypoints."""
+    from kdfvote.pipeline import pose_confidence
+
+    ds = BOPDataset(require_data("lmo"), obj_ids=[1], masks=False)
+    good = _Oracle(ds)
+    _prime(good, ds, 3)
+    confidences = iter([0.25, 0.75, float("nan")])
+    plain = good.estimate
+
+    def estimate(image, K, *, roi=None):
+        pose = plain(image, K, roi=roi)
+        return replace(pose, inlier_ratio=np.linspace(0.1, 0.9, 9), confidence=next(confidences))
+
+    good.estimate = estimate
+    rows: list = []
+    recs = evaluate({1: good}, ds, limit=3, progress=False, estimates=rows)
+    fallback = pose_confidence(np.linspace(0.1, 0.9, 9), np.ones(9, bool))
+    assert [r["score"] for r in rows] == pytest.approx([0.25, 0.75, fallback])
+    assert [r["score"] for r in recs] == pytest.approx([0.25, 0.75, fallback])
+
+    def out_of_range(image, K, *, roi=None):
+        return replace(plain(image, K, roi=roi), confidence=1.5)
+
+    good.estimate = out_of_range
+    with pytest.raises(ValueError, match=r"pose.confidence: expected a number in \[0, 1\]"):
+        evaluate({1: good}, ds, limit=1, progress=False)

@@ -8,6 +8,7 @@ gathered by rank 0, which alone writes the report.
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import os
 import time
@@ -31,7 +32,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         nargs="*",
         help="one checkpoint (or exported .onnx model) per "
         "object (its name or obj_id is read from the checkpoint, or give OBJ_ID=PATH); "
-        "not needed with --fields gt|noisy",
+        "not needed with --pretrained or --fields gt|noisy",
+    )
+    p.add_argument(
+        "--pretrained",
+        action="append",
+        default=[],
+        metavar="NAME=OBJ_ID",
+        help="a model shipped with the package (kdfvote.weights.PRETRAINED) for object OBJ_ID "
+        "(repeat for several objects); runs through onnxruntime without torch",
     )
     p.add_argument("--bop", required=True, help="BOP dataset root (with models/ and the split)")
     p.add_argument("--split", default="test")
@@ -106,20 +115,35 @@ def _dist() -> tuple[int, int, int]:
 
 
 def _check_extras(args: argparse.Namespace, world: int) -> None:
-    """torch for checkpoints, frame-loading workers and torchrun; onnx for exported models."""
+    """torch for checkpoints, frame-loading workers and torchrun; onnx for exported models, and
+    for shipped models (``--pretrained``) where torch is missing."""
     paths = [spec.split("=", 1)[-1] for spec in args.checkpoints]
     if world > 1 or args.workers > 0 or any(not p.endswith(".onnx") for p in paths):
         _extras.check("eval", ("torch",))
     if any(p.endswith(".onnx") for p in paths):
         _extras.check("eval", ("onnx",))
+    if args.pretrained and importlib.util.find_spec("torch") is None:
+        _extras.check("eval", ("onnx",))
 
 
 def _models(args: argparse.Namespace, device: str) -> tuple[dict, dict]:
     """The checkpoints' estimators by object (``--fields model``), else their keypoints."""
+    estimators: dict[int, Any] = {}
+    kp3d: dict[int, np.ndarray] = {}
+    if not (args.checkpoints or args.pretrained):
+        return estimators, kp3d
     from ..checkpoint import load_checkpoint
     from ..pipeline import PoseEstimator
 
-    estimators, kp3d = {}, {}
+    for spec in args.pretrained:
+        name, sep, obj = spec.partition("=")
+        if not sep or not obj.strip().isdigit():
+            raise UsageError(f"--pretrained: expected NAME=OBJ_ID (e.g. swab=1), got {spec!r}")
+        est = PoseEstimator.pretrained(name, device=device)
+        if args.fields == "model":
+            estimators[int(obj)] = est
+        else:
+            kp3d[int(obj)] = est.keypoints_3d
     for spec in args.checkpoints:
         path = spec.split("=", 1)[-1]
         onnx = path.endswith(".onnx")  # an exported model, run by onnxruntime
@@ -214,37 +238,80 @@ def _settings(args, boxes, box_label, records, world, elapsed) -> dict[str, Any]
     }
 
 
-def run(args: argparse.Namespace) -> int:
-    from .._io import atomic_write
-    from ..data.bop import BOPDataset
-    from ..evaluation.bop_files import check_bop_csv, load_detections, write_bop_csv
-    from ..evaluation.report import build_report, to_markdown, write_report
-    from ..evaluation.run import evaluate, summarize
-
+def _start(args: argparse.Namespace) -> tuple[int, int, str, bool]:
+    """(rank, world_size, device, whether this call opened the process group): torchrun's
+    shard, the device of this rank, the CPU collectives (barrier and gather of records)."""
     rank, world, local_rank = _dist()
     _check_extras(args, world)
-    pg = False
+    opened = False
     if world > 1:
         import torch.distributed as dist
 
         if not dist.is_initialized():
-            dist.init_process_group("gloo")  # CPU collectives: barrier and gather of records
-            pg = True
+            dist.init_process_group("gloo")
+            opened = True
     device = args.device
     if world > 1 and device.startswith("cuda") and ":" not in device:
         device = f"cuda:{local_rank}"
-    boxes = "detections" if args.detections else args.boxes
-    if args.fields == "model" and not args.checkpoints:
-        raise SystemExit("kdfvote eval: --fields model needs checkpoints (or use --fields gt)")
-    estimators, kp3d = _models(args, device) if args.checkpoints else ({}, {})
-    obj_ids = _object_ids(args, estimators, kp3d)
-    ds = BOPDataset(
+    return rank, world, device, opened
+
+
+def _dataset(args: argparse.Namespace, obj_ids: list[int] | None):
+    from ..data.bop import BOPDataset
+
+    return BOPDataset(
         args.bop,
         split=args.split,
         obj_ids=obj_ids,
         targets=args.targets,
         masks=args.fields != "model",
     )
+
+
+def _write_outputs(args, records, obj_ids, boxes, world, elapsed) -> None:
+    """Rank 0's report (.md, .json), records, ``--json`` summary and checked ``--csv``."""
+    from .._io import atomic_write
+    from ..evaluation.bop_files import check_bop_csv
+    from ..evaluation.report import build_report, to_markdown, write_report
+    from ..evaluation.run import summarize
+
+    records.sort(key=lambda r: (r["scene_id"], r["im_id"], r["obj_id"], r.get("gt_id", 0)))
+    objects = sorted({int(r["obj_id"]) for r in records} | set(obj_ids or []))
+    title, box_label = _labels(args, boxes)
+    rep = build_report(records, objects=objects, title=title)
+    md, js = write_report(rep, args.out)
+    out = Path(args.out).with_name(Path(args.out).name + ".records.json")
+    atomic_write(out, json.dumps(records))
+    wrote = [str(md), str(js), str(out)]
+    if args.json:
+        settings = _settings(args, boxes, box_label, records, world, elapsed)
+        atomic_write(
+            args.json,
+            json.dumps(summarize(records, objects, settings), indent=2, allow_nan=False) + "\n",
+        )
+        wrote.append(args.json)
+    if args.csv:
+        ok, msg = check_bop_csv(args.csv)
+        if not ok:
+            raise SystemExit(f"--csv: {args.csv} fails bop_toolkit's check: {msg}")
+        wrote.append(args.csv)
+    print(to_markdown(rep))
+    print(f"wrote {', '.join(wrote)}")
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..evaluation.bop_files import load_detections, write_bop_csv
+    from ..evaluation.run import evaluate
+
+    if args.fields == "model" and not (args.checkpoints or args.pretrained):
+        raise SystemExit(
+            "kdfvote eval: --fields model needs checkpoints or --pretrained (or use --fields gt)"
+        )
+    rank, world, device, opened = _start(args)
+    boxes = "detections" if args.detections else args.boxes
+    estimators, kp3d = _models(args, device)
+    obj_ids = _object_ids(args, estimators, kp3d)
+    ds = _dataset(args, obj_ids)
     detections = None
     if args.detections:
         detections = load_detections(args.detections, best_only=not args.all_detections)
@@ -270,35 +337,15 @@ def run(args: argparse.Namespace) -> int:
     )
     elapsed = time.perf_counter() - t0
     if args.csv:
-        shard = f"{args.csv}.rank{rank}-of-{world}" if world > 1 else args.csv
-        write_bop_csv(shard, rows)
+        write_bop_csv(f"{args.csv}.rank{rank}-of-{world}" if world > 1 else args.csv, rows)
     if world > 1:
         gathered = _gather(args, records, rank, world)
-        if pg:
+        if opened:
+            import torch.distributed as dist
+
             dist.destroy_process_group()
         if gathered is None:  # not rank 0: rank 0 writes the report
             return 0
         records = gathered
-    records.sort(key=lambda r: (r["scene_id"], r["im_id"], r["obj_id"], r.get("gt_id", 0)))
-    objects = sorted({int(r["obj_id"]) for r in records} | set(obj_ids or []))
-    title, box_label = _labels(args, boxes)
-    rep = build_report(records, objects=objects, title=title)
-    md, js = write_report(rep, args.out)
-    out = Path(args.out).with_name(Path(args.out).name + ".records.json")
-    atomic_write(out, json.dumps(records))
-    wrote = [str(md), str(js), str(out)]
-    if args.json:
-        settings = _settings(args, boxes, box_label, records, world, elapsed)
-        atomic_write(
-            args.json,
-            json.dumps(summarize(records, objects, settings), indent=2, allow_nan=False) + "\n",
-        )
-        wrote.append(args.json)
-    if args.csv:
-        ok, msg = check_bop_csv(args.csv)
-        if not ok:
-            raise SystemExit(f"--csv: {args.csv} fails bop_toolkit's check: {msg}")
-        wrote.append(args.csv)
-    print(to_markdown(rep))
-    print(f"wrote {', '.join(wrote)}")
+    _write_outputs(args, records, obj_ids, boxes, world, elapsed)
     return 0

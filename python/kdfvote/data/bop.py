@@ -275,7 +275,7 @@ class BOPDataset:
     @property
     def obj_ids(self) -> list[int]:
         """Object ids present in the selected items."""
-        return sorted({self._annotation(*k)["obj_id"] for k in self._index})
+        return sorted({self.annotation(*k)["obj_id"] for k in self._index})
 
     def mesh(self, obj_id: int) -> Mesh:
         """The rendering mesh of ``obj_id`` (``models/obj_XXXXXX.ply``, mm), cached."""
@@ -328,7 +328,9 @@ class BOPDataset:
     def __len__(self) -> int:
         return len(self._index)
 
-    def _annotation(self, scene_id: int, im_id: int, gt_id: int) -> dict:
+    def annotation(self, scene_id: int, im_id: int, gt_id: int) -> dict:
+        """The annotated pose of one instance: ``obj_id``, ``R`` (3, 3), ``t`` (3,) (mm), read
+        from ``scene_gt.json`` (errors name the file, image and instance)."""
         a = self._gt[scene_id][im_id][gt_id]
         where = f"{self._scene_dir(scene_id) / 'scene_gt.json'}: image {im_id} instance {gt_id}"
         return {
@@ -376,7 +378,7 @@ class BOPDataset:
 
     def _item(self, scene_id: int, im_id: int, gt_id: int) -> dict:
         frame = self._frame(scene_id, im_id)
-        a = self._annotation(scene_id, im_id, gt_id)
+        a = self.annotation(scene_id, im_id, gt_id)
         d = self._scene_dir(scene_id)
         name = f"{im_id:06d}_{gt_id:06d}.png"
         masks = {}
@@ -464,7 +466,7 @@ class BOPDataset:
         float32 of the frame.
         """
         w, h = size
-        anns = [self._annotation(scene_id, im_id, g) for g in range(len(self._gt[scene_id][im_id]))]
+        anns = [self.annotation(scene_id, im_id, g) for g in range(len(self._gt[scene_id][im_id]))]
         obj_list = sorted({a["obj_id"] for a in anns})
         meshes = [self.mesh(o) for o in obj_list]
         ids = [obj_list.index(a["obj_id"]) for a in anns]

@@ -261,9 +261,9 @@ class SynthDataset(BatchRenderedDataset):
         if not hasattr(self.source, "key"):
             raise ValueError("distance: required when the source is not a BOPDataset")
         z = [
-            self.source._annotation(*self.source.key(i))["t"][2]
+            self.source.annotation(*self.source.key(i))["t"][2]
             for i in range(len(self.source))
-            if self.source._annotation(*self.source.key(i))["obj_id"] == self.obj_id
+            if self.source.annotation(*self.source.key(i))["obj_id"] == self.obj_id
         ]
         if not z:
             raise ValueError(f"distance: the source has no annotation of obj_id {self.obj_id}")

@@ -30,7 +30,9 @@ Scale: frames load in DataLoader workers (``--workers``), the network runs on ba
 Time (the CSV's ``time``, seconds per image): the image's share of the batched network time (a
 batch's time split evenly over its crops), plus its votes and PnP, plus the detector's ``time``
 for that image when detections are used; the same value for every estimate of the image.
-The CSV's ``score`` is the vote's support: the mean inlier ratio of the keypoints PnP used.
+The CSV's ``score`` is the pose's confidence, :attr:`kdfvote.pipeline.Pose.confidence` (in [0, 1]:
+the inlier ratios of the keypoints PnP used, summed over all keypoints and divided by their
+number); a threshold on it drops poses the vote barely supports.
 """
 
 from __future__ import annotations
@@ -39,18 +41,21 @@ import math
 import time
 from collections import defaultdict
 from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import replace
+from dataclasses import dataclass, field, replace
 from typing import Any, cast
 
 import numpy as np
 
-from .._checks import is_int
+from .._checks import _check_int
 from . import metrics
 
-__all__ = ["FIELD_SOURCES", "evaluate", "evaluate_item", "summarize"]
+__all__ = ["BOX_SOURCES", "FIELD_SOURCES", "EvalSettings", "evaluate", "evaluate_item", "summarize"]
 
 #: Where the fields come from: the network, ground truth, ground truth plus noise.
 FIELD_SOURCES = ("model", "gt", "noisy")
+
+#: Where the boxes come from (``fields="model"``): the annotation, detections, none.
+BOX_SOURCES = ("gt", "detections", "none")
 
 
 def _score_pose(R, t, inst: Mapping[str, Any], points, diameter, symmetric, K) -> dict[str, Any]:
@@ -81,12 +86,6 @@ def evaluate_item(
         return {**rec, "add_s": False, "proj": False, "error": str(e)}
     scored = _score_pose(pose.R, pose.t, item, points, diameter, symmetric, item["K"])
     return {**rec, **scored, "R": pose.R.tolist(), "t": pose.t.tolist()}
-
-
-def _support(pose) -> float:
-    used = np.asarray(pose.used, bool)
-    ratio = np.asarray(pose.inlier_ratio, dtype=np.float64)
-    return float(ratio[used].mean()) if used.any() else 0.0
 
 
 class _Frames:
@@ -173,6 +172,235 @@ def _gt_pose(inst, K, kp3d, fields: str, noise: tuple[float, float], seed: list[
     return replace(pose, keypoints_2d=pose.keypoints_2d + (x0, y0))
 
 
+def _confidence(pose) -> float:
+    """The estimate's score in the CSV: the pose-level confidence, :attr:`Pose.confidence` (in
+    [0, 1]); a pose made without one (NaN: a hand-made :class:`~kdfvote.pipeline.Pose`) gets it
+    from its inlier ratios and used keypoints (:func:`kdfvote.pipeline.pose_confidence`)."""
+    conf = float(pose.confidence)
+    if math.isnan(conf):
+        from ..pipeline import pose_confidence
+
+        conf = pose_confidence(pose.inlier_ratio, pose.used)
+    if not 0.0 <= conf <= 1.0:
+        raise ValueError(f"pose.confidence: expected a number in [0, 1], got {conf!r}")
+    return conf
+
+
+@dataclass(frozen=True)
+class EvalSettings:
+    """What :func:`evaluate` runs with, checked once (the arguments of the same names)."""
+
+    fields: str = "model"
+    boxes: str = "gt"
+    limit: int | None = None
+    obj_ids: frozenset[int] | None = None
+    noise_sigma: float = 1.0
+    noise_outliers: float = 0.1
+    vote_kwargs: Mapping[str, Any] = field(default_factory=dict)
+    num_workers: int = 0
+    batch_frames: int = 4
+    rank: int = 0
+    world_size: int = 1
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.limit is not None:
+            _check_int("limit", self.limit, 1)
+        if self.fields not in FIELD_SOURCES:
+            raise ValueError(f"fields: expected one of {FIELD_SOURCES}, got {self.fields!r}")
+        if self.boxes not in BOX_SOURCES:
+            raise ValueError(f"boxes: expected 'gt', 'detections' or 'none', got {self.boxes!r}")
+        _check_int("num_workers", self.num_workers, 0)
+        _check_int("batch_frames", self.batch_frames, 1)
+        _check_int("world_size", self.world_size, 1)
+        _check_int("rank", self.rank, 0)
+        _check_int("seed", self.seed, 0)
+        if self.rank >= self.world_size:
+            raise ValueError(
+                f"rank: expected 0 <= rank < world_size={self.world_size}, got {self.rank}"
+            )
+        if self.fields == "noisy":
+            sigma, frac = float(self.noise_sigma), float(self.noise_outliers)
+            if not (0 <= sigma < math.inf and 0 <= frac <= 1):
+                raise ValueError(
+                    f"noise_sigma / noise_outliers: expected finite >= 0 and in [0, 1], got "
+                    f"{self.noise_sigma}, {self.noise_outliers}"
+                )
+
+    @property
+    def gt_fields(self) -> bool:
+        """Fields from the ground truth ("gt" / "noisy"): no network, masks needed."""
+        return self.fields != "model"
+
+
+@dataclass
+class _FrameRun:
+    """One loaded frame on its way through the run: what it took, and what came out."""
+
+    frame: dict[str, Any]  # a _Frames item: scene_id, im_id, K, instances, image (model)
+    spent: float = 0.0  # network (its share of the batch), votes and PnP, seconds
+    det_time: float = 0.0  # the detector's time for this image (detections)
+    results: list[_Result] = field(default_factory=list)
+
+
+@dataclass(frozen=True)
+class _Job:
+    """One estimate to make: an object in a frame, in a box, for an instance or a detection."""
+
+    run: _FrameRun
+    obj_id: int
+    roi: Any  # (x, y, w, h) or None: the whole image
+    inst: dict[str, Any] | None  # the GT instance it is for (GT boxes, GT fields)
+    det: dict[str, Any] | None  # the detection it came from
+
+
+@dataclass(frozen=True)
+class _Result:
+    """An estimate (a pose, or the ValueError that stopped it) and what it was made for."""
+
+    obj_id: int
+    pose: Any  # a Pose, or the ValueError
+    inst: dict[str, Any] | None
+    det: dict[str, Any] | None
+
+
+def _select(dataset, settings: EvalSettings, estimators) -> list[tuple[tuple[int, int], list[int]]]:
+    """This shard's frames with their selected instances (``limit`` per object, the dataset's
+    order): ``[((scene_id, im_id), [index, ...]), ...]``."""
+    wanted = settings.obj_ids
+    if wanted is None and not settings.gt_fields:
+        wanted = frozenset(int(o) for o in estimators or {})
+    counts: dict[int, int] = defaultdict(int)
+    groups: dict[tuple[int, int], list[int]] = {}
+    for i in range(len(dataset)):
+        s, im, g = dataset.key(i)
+        obj = int(dataset.annotation(s, im, g)["obj_id"])
+        if wanted is not None and obj not in wanted:
+            continue
+        if settings.limit is not None and counts[obj] >= settings.limit:
+            continue
+        counts[obj] += 1
+        groups.setdefault((s, im), []).append(i)
+    return list(groups.items())[settings.rank :: settings.world_size]
+
+
+def _gt_keypoints(dataset, shard, given: Mapping[int, np.ndarray] | None) -> dict[int, np.ndarray]:
+    """Model keypoints per object for GT fields: ``given``, else 8 FPS + the box centre."""
+    from ..keypoints import pvnet_keypoints
+
+    kp3d = {int(k): v for k, v in (given or {}).items()}
+    for obj in {dataset.annotation(*dataset.key(i))["obj_id"] for _, ix in shard for i in ix}:
+        kp3d.setdefault(int(obj), pvnet_keypoints(dataset.model_points(obj), n_fps=8))
+    return kp3d
+
+
+def _loader(frames: _Frames, settings: EvalSettings) -> Iterable[list[dict]]:
+    """Batches of ``batch_frames`` frames, loaded by DataLoader workers or in this process."""
+    size = settings.batch_frames
+    if settings.num_workers > 0:
+        from torch.utils.data import DataLoader
+
+        return DataLoader(
+            cast(Any, frames),  # a map-style dataset; torch's stubs want a Dataset subclass
+            batch_size=size,
+            num_workers=settings.num_workers,
+            collate_fn=_as_list,
+            shuffle=False,
+        )
+    return (
+        [frames[j] for j in range(b, min(b + size, len(frames)))]
+        for b in range(0, len(frames), size)
+    )
+
+
+def _failed_frame(fr: dict[str, Any], dataset) -> list[dict[str, Any]]:
+    """A frame that did not load: one failed record per selected instance."""
+    out = []
+    for i in fr["indices"]:
+        s, im, g = dataset.key(i)
+        obj = int(dataset.annotation(s, im, g)["obj_id"])
+        out.append(
+            {
+                "obj_id": obj,
+                "scene_id": s,
+                "im_id": im,
+                "gt_id": g,
+                "add_s": False,
+                "proj": False,
+                "error": fr["error"],
+            }
+        )
+    return out
+
+
+def _jobs(run: _FrameRun, settings: EvalSettings, detections) -> list[_Job]:
+    """The estimates one frame needs: one per instance (GT boxes or GT fields), one per object
+    (no boxes), or one per detection."""
+    fr = run.frame
+    if settings.gt_fields or settings.boxes == "gt":
+        return [
+            _Job(run, int(inst["obj_id"]), inst.get("bbox_visib", inst.get("bbox")), inst, None)
+            for inst in fr["instances"]
+        ]
+    jobs = []
+    for obj in sorted({int(inst["obj_id"]) for inst in fr["instances"]}):
+        if settings.boxes == "none":
+            jobs.append(_Job(run, obj, None, None, None))
+            continue
+        for det in (detections or {}).get((fr["scene_id"], fr["im_id"], obj), []):
+            jobs.append(_Job(run, obj, det["bbox"], None, det))
+            run.det_time = max(run.det_time, det["time"])
+    return jobs
+
+
+def _run_network(jobs: Sequence[_Job], estimators: Mapping[int, Any]) -> None:
+    """Every job's estimate from its object's estimator: batched through ``estimate_many``
+    (each job charged an equal share of the batch's time) where it has one."""
+    by_obj: dict[int, list[_Job]] = defaultdict(list)
+    for job in jobs:
+        by_obj[job.obj_id].append(job)
+    for obj, group in by_obj.items():
+        est = estimators[obj]
+        if hasattr(est, "estimate_many"):
+            t0 = time.perf_counter()
+            poses = est.estimate_many(
+                [j.run.frame["image"] for j in group],
+                [j.run.frame["K"] for j in group],
+                [j.roi for j in group],
+            )
+            share = (time.perf_counter() - t0) / len(group)
+            for job, pose in zip(group, poses, strict=True):
+                job.run.spent += share
+                job.run.results.append(_Result(obj, pose, job.inst, job.det))
+            continue
+        for job in group:
+            t0 = time.perf_counter()
+            try:
+                pose = est.estimate(job.run.frame["image"], job.run.frame["K"], roi=job.roi)
+            except ValueError as e:
+                pose = e
+            job.run.spent += time.perf_counter() - t0
+            job.run.results.append(_Result(obj, pose, job.inst, job.det))
+
+
+def _run_gt_fields(jobs: Sequence[_Job], settings: EvalSettings, kp3d) -> None:
+    """Every job's estimate from ground-truth (or noisy) fields over its instance's mask."""
+    noise = (float(settings.noise_sigma), float(settings.noise_outliers))
+    for job in jobs:
+        fr, inst = job.run.frame, job.inst
+        assert inst is not None  # GT fields always have their instance
+        t0 = time.perf_counter()
+        try:
+            seed = [settings.seed, fr["scene_id"], fr["im_id"], inst["gt_id"]]
+            pose = _gt_pose(
+                inst, fr["K"], kp3d[job.obj_id], settings.fields, noise, seed, settings.vote_kwargs
+            )
+        except ValueError as e:
+            pose = e
+        job.run.spent += time.perf_counter() - t0
+        job.run.results.append(_Result(job.obj_id, pose, inst, None))
+
+
 def evaluate(
     estimators: Mapping[int, Any] | None,
     dataset,
@@ -233,191 +461,107 @@ def evaluate(
         ValueError: an unknown ``fields`` / ``boxes``, no estimators for ``fields="model"``, no
             detections for ``boxes="detections"``, a bad shard.
     """
-    if limit is not None and (
-        not is_int(limit) or limit < 1
-    ):
-        raise ValueError(f"limit: expected None or an integer >= 1, got {limit!r}")
-    if fields not in FIELD_SOURCES:
-        raise ValueError(f"fields: expected one of {FIELD_SOURCES}, got {fields!r}")
-    if boxes not in ("gt", "detections", "none"):
-        raise ValueError(f"boxes: expected 'gt', 'detections' or 'none', got {boxes!r}")
-    if fields == "model" and not estimators:
+    settings = EvalSettings(
+        fields=fields,
+        boxes=boxes,
+        limit=limit,
+        obj_ids=None if obj_ids is None else frozenset(_ids(obj_ids)),
+        noise_sigma=noise_sigma,
+        noise_outliers=noise_outliers,
+        vote_kwargs=dict(vote_kwargs or {}),
+        num_workers=num_workers,
+        batch_frames=batch_frames,
+        rank=rank,
+        world_size=world_size,
+        seed=seed,
+    )
+    if not settings.gt_fields and not estimators:
         raise ValueError("estimators: fields='model' needs one estimator (checkpoint) per object")
-    if fields == "model" and boxes == "detections" and detections is None:
+    if not settings.gt_fields and boxes == "detections" and detections is None:
         raise ValueError("detections: boxes='detections' needs the detections (load_detections)")
-    if not (0 <= int(rank) < int(world_size)):
-        raise ValueError(f"rank: expected 0 <= rank < world_size={world_size}, got {rank}")
-    if fields == "noisy" and not (noise_sigma >= 0 and 0 <= noise_outliers <= 1):
-        raise ValueError(
-            f"noise_sigma / noise_outliers: expected >= 0 and in [0, 1], got "
-            f"{noise_sigma}, {noise_outliers}"
-        )
     from tqdm import tqdm
 
-    wanted = None if obj_ids is None else {int(o) for o in obj_ids}
-    if wanted is None and fields == "model":
-        wanted = {int(o) for o in estimators or {}}
-    # select the instances (limit per object), grouped by frame in the dataset's order
-    counts: dict[int, int] = defaultdict(int)
-    groups: dict[tuple[int, int], list[int]] = {}
-    for i in range(len(dataset)):
-        s, im, g = dataset.key(i)
-        obj = int(dataset._annotation(s, im, g)["obj_id"])
-        if (wanted is not None and obj not in wanted) or (
-            limit is not None and counts[obj] >= limit
-        ):
-            continue
-        counts[obj] += 1
-        groups.setdefault((s, im), []).append(i)
-    shard = list(groups.items())[int(rank) :: int(world_size)]
-    frames = _Frames(dataset, shard, need_image=fields == "model", need_masks=fields != "model")
-    kp3d = dict(keypoints_3d or {})
-    if fields != "model":
-        from ..keypoints import pvnet_keypoints
-
-        for obj in {dataset._annotation(*dataset.key(i))["obj_id"] for _, ix in shard for i in ix}:
-            kp3d.setdefault(int(obj), pvnet_keypoints(dataset.model_points(obj), n_fps=8))
-    vote_kw = dict(vote_kwargs or {})
-
-    if num_workers > 0:
-        from torch.utils.data import DataLoader
-
-        loader: Iterable[list[dict]] = DataLoader(
-            cast(Any, frames),  # a map-style dataset; torch's stubs want a Dataset subclass
-            batch_size=max(1, batch_frames),
-            num_workers=num_workers,
-            collate_fn=_as_list,
-            shuffle=False,
-        )
-    else:
-        loader = (
-            [frames[j] for j in range(b, min(b + batch_frames, len(frames)))]
-            for b in range(0, len(frames), max(1, batch_frames))
-        )
-
+    shard = _select(dataset, settings, estimators)
+    frames = _Frames(
+        dataset, shard, need_image=not settings.gt_fields, need_masks=settings.gt_fields
+    )
+    kp3d = _gt_keypoints(dataset, shard, keypoints_3d) if settings.gt_fields else {}
     records: list[dict[str, Any]] = []
     bar = tqdm(total=len(frames), disable=not progress or rank != 0, desc="eval", unit="image")
-    for batch in loader:
-        jobs: list[tuple[Any, ...]] = []  # (frame, obj_id, roi, inst or None, det)
+    for batch in _loader(frames, settings):
+        runs = []
         for fr in batch:
             if "error" in fr:
-                for i in fr["indices"]:
-                    s, im, g = dataset.key(i)
-                    obj = int(dataset._annotation(s, im, g)["obj_id"])
-                    records.append(
-                        {
-                            "obj_id": obj,
-                            "scene_id": s,
-                            "im_id": im,
-                            "gt_id": g,
-                            "add_s": False,
-                            "proj": False,
-                            "error": fr["error"],
-                        }
-                    )
-                continue
-            fr["spent"] = 0.0
-            fr["det_time"] = 0.0
-            fr["results"] = []  # (obj_id, pose or error, inst hint or None, det score)
-            if fields != "model" or boxes == "gt":
-                for inst in fr["instances"]:
-                    roi = inst.get("bbox_visib", inst.get("bbox"))
-                    jobs.append((fr, inst["obj_id"], roi, inst, None))
+                records += _failed_frame(fr, dataset)
             else:
-                for obj in sorted({inst["obj_id"] for inst in fr["instances"]}):
-                    if boxes == "none":
-                        jobs.append((fr, obj, None, None, None))
-                        continue
-                    dets = (detections or {}).get((fr["scene_id"], fr["im_id"], obj), [])
-                    for det in dets:
-                        jobs.append((fr, obj, det["bbox"], None, det))
-                        fr["det_time"] = max(fr["det_time"], det["time"])
-        if fields == "model":
-            by_obj: dict[int, list] = defaultdict(list)
-            for job in jobs:
-                by_obj[job[1]].append(job)
-            for obj, group in by_obj.items():
-                est = (estimators or {})[obj]
-                if hasattr(est, "estimate_many"):
-                    t0 = time.perf_counter()
-                    poses = est.estimate_many(
-                        [j[0]["image"] for j in group],
-                        [j[0]["K"] for j in group],
-                        [j[2] for j in group],
-                    )
-                    share = (time.perf_counter() - t0) / len(group)
-                    for job, pose in zip(group, poses, strict=True):
-                        job[0]["spent"] += share
-                        job[0]["results"].append((obj, pose, job[3], job[4]))
-                    continue
-                for job in group:
-                    t0 = time.perf_counter()
-                    try:
-                        pose = est.estimate(job[0]["image"], job[0]["K"], roi=job[2])
-                    except ValueError as e:
-                        pose = e
-                    job[0]["spent"] += time.perf_counter() - t0
-                    job[0]["results"].append((obj, pose, job[3], job[4]))
+                runs.append(_FrameRun(fr))
+        jobs = [job for run in runs for job in _jobs(run, settings, detections)]
+        if settings.gt_fields:
+            _run_gt_fields(jobs, settings, kp3d)
         else:
-            for fr, obj, _, inst, _ in jobs:
-                t0 = time.perf_counter()
-                try:
-                    pose = _gt_pose(
-                        inst,
-                        fr["K"],
-                        kp3d[obj],
-                        fields,
-                        (noise_sigma, noise_outliers),
-                        [seed, fr["scene_id"], fr["im_id"], inst["gt_id"]],
-                        vote_kw,
-                    )
-                except ValueError as e:
-                    pose = e
-                fr["spent"] += time.perf_counter() - t0
-                fr["results"].append((obj, pose, inst, None))
-        for fr in batch:
-            if "error" not in fr:
-                records += _score_frame(fr, dataset, estimates)
+            _run_network(jobs, estimators or {})
+        for run in runs:
+            records += _score_frame(run, dataset, estimates)
         bar.update(len(batch))
     bar.close()
     return records
 
 
-def _score_frame(fr: dict, dataset, estimates: list | None) -> list[dict[str, Any]]:
-    """Match a frame's estimates to its instances and score them; CSV rows into ``estimates``."""
-    frame_time = fr["spent"] + fr["det_time"]
-    K = fr["K"]
-    recs: list[dict[str, Any]] = []
-    base = {"scene_id": int(fr["scene_id"]), "im_id": int(fr["im_id"])}
-    by_obj: dict[int, list] = defaultdict(list)
-    for obj, pose, inst, det in fr["results"]:
-        by_obj[obj].append((pose, inst, det))
+def _ids(values: Iterable[int]) -> list[int]:
+    out = []
+    for v in values:
+        out.append(_check_int("obj_ids", v, 0))
+    return out
+
+
+def _estimate_rows(run: _FrameRun, obj: int, results: Sequence[_Result], estimates) -> tuple:
+    """The object's estimates in this frame as CSV rows (appended to ``estimates``):
+    ``(good, errors)``, ``good`` as (score, row, instance hint), ``errors`` the failures'
+    messages."""
+    base = {"scene_id": int(run.frame["scene_id"]), "im_id": int(run.frame["im_id"])}
+    good, errors = [], []
+    for res in results:
+        if isinstance(res.pose, Exception):
+            errors.append(str(res.pose))
+            continue
+        score = _confidence(res.pose)
+        row = {
+            **base,
+            "obj_id": obj,
+            "score": score,
+            "R": np.asarray(res.pose.R),
+            "t": np.asarray(res.pose.t).reshape(3),
+            "time": run.spent + run.det_time,
+        }
+        if res.det is not None:
+            row["det_score"] = res.det["score"]
+        if estimates is not None:
+            estimates.append(row)
+        good.append((score, row, res.inst))
+    return good, errors
+
+
+def _score_frame(run: _FrameRun, dataset, estimates: list | None) -> list[dict[str, Any]]:
+    """Match a frame's estimates to its instances and score them; CSV rows into ``estimates``.
+
+    Greedy matching per object: the most confident estimate first, to its own instance (GT
+    boxes, GT fields) if still free, else to the free instance it fits best (least ADD(-S)); an
+    instance left without an estimate is a failed record (the estimate's error, or no
+    detection)."""
+    frame_time = run.spent + run.det_time
+    K = run.frame["K"]
+    base = {"scene_id": int(run.frame["scene_id"]), "im_id": int(run.frame["im_id"])}
+    by_obj: dict[int, list[_Result]] = defaultdict(list)
+    for res in run.results:
+        by_obj[res.obj_id].append(res)
     insts_by_obj: dict[int, list] = defaultdict(list)
-    for inst in fr["instances"]:
+    for inst in run.frame["instances"]:
         insts_by_obj[int(inst["obj_id"])].append(inst)
+    recs: list[dict[str, Any]] = []
     for obj in sorted(set(by_obj) | set(insts_by_obj)):
         pts, diam = dataset.model_points(obj), dataset.diameter(obj)
         sym = obj in metrics.LMO_SYMMETRIC_IDS
-        good, errors = [], []
-        for pose, inst, det in by_obj.get(obj, []):
-            if isinstance(pose, Exception):
-                errors.append(str(pose))
-                continue
-            score = _support(pose)
-            row = {
-                **base,
-                "obj_id": obj,
-                "score": score,
-                "R": np.asarray(pose.R),
-                "t": np.asarray(pose.t).reshape(3),
-                "time": frame_time,
-            }
-            if det is not None:
-                row["det_score"] = det["score"]
-            if estimates is not None:
-                estimates.append(row)
-            good.append((score, row, inst))
-        # greedy matching: best-supported estimate first, to the unmatched instance it fits best
+        good, errors = _estimate_rows(run, obj, by_obj.get(obj, []), estimates)
         free = list(insts_by_obj.get(obj, []))
         for score, row, inst in sorted(good, key=lambda g: -g[0]):
             if not free:
@@ -429,18 +573,8 @@ def _score_frame(fr: dict, dataset, estimates: list | None) -> list[dict[str, An
                 cands = [(_score_pose(row["R"], row["t"], f, pts, diam, sym, K), f) for f in free]
                 sc, match = min(cands, key=lambda c: c[0]["add_s_mm"])
             free = [f for f in free if f is not match]
-            recs.append(
-                {
-                    **base,
-                    "obj_id": obj,
-                    "gt_id": int(match["gt_id"]),
-                    **sc,
-                    "score": score,
-                    "R": row["R"].tolist(),
-                    "t": row["t"].tolist(),
-                    "time": frame_time,
-                }
-            )
+            rec = {**base, "obj_id": obj, "gt_id": int(match["gt_id"]), **sc, "score": score}
+            recs.append({**rec, "R": row["R"].tolist(), "t": row["t"].tolist(), "time": frame_time})
         for inst in free:
             reason = errors.pop(0) if errors else "no detection for this object in this image"
             recs.append(

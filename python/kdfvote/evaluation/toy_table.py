@@ -27,12 +27,14 @@ from __future__ import annotations
 
 import json
 import logging
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from .._checks import is_int
+from .._checks import _check_int
+from ..voting import defaults as vote_defaults
 
 if TYPE_CHECKING:
     from ..voting._inputs import Refinement
@@ -49,8 +51,11 @@ PAPER = {
 
 THRESHOLDS = (1.0, 2.0, 5.0)
 
+#: The table's columns: the distance vote, the direction vote at two inlier cosines.
+METHODS = ("distance", "direction", "direction_tight")
+
 #: The paper's inlier threshold of the distance vote (px).
-PAPER_THRESHOLD = 0.4
+PAPER_THRESHOLD = vote_defaults.THRESHOLD
 
 
 @dataclass
@@ -88,10 +93,10 @@ class ToySettings:
     sigma: float = 0.25
     sigma_rel: float = 0.01
     outliers: float = 0.1
-    cos_threshold: float = 0.99
+    cos_threshold: float = vote_defaults.COS_THRESHOLD
     tight_cos_threshold: float = 0.999
-    n_voters: int = 4096
-    n_triplets: int = 1024
+    n_voters: int = vote_defaults.N_VOTERS
+    n_triplets: int = vote_defaults.N_TRIPLETS
     threshold: float | None = None
     max_distance: float | None = None
     refine: bool = True
@@ -159,8 +164,147 @@ def _pose_error(res, item, pts, kps3, weighted: bool, mask) -> float:
     return _proj_error(pose.R, pose.t, item, pts, kps3)
 
 
+@dataclass(frozen=True)
+class _VoteSetup:
+    """The votes' settings as run: the settings resolved against the trained networks."""
+
+    threshold: float
+    max_distance: float | None
+    distance_refine: bool | Refinement
+    weighted: bool
+
+
+def _check_settings(s: ToySettings) -> None:
+    if s.fields not in ("noisy", "trained"):
+        raise ValueError(f"fields: expected 'noisy' or 'trained', got {s.fields!r}")
+    _check_int("n", s.n, 1)
+    _check_int("size", s.size, 16)
+    _check_int("n_voters", s.n_voters, 3)
+    _check_int("n_triplets", s.n_triplets, 1)
+    _check_int("vote_seed", s.vote_seed, 0)
+    if s.seed is not None:
+        _check_int("seed", s.seed, 0)
+
+
+def _networks(s: ToySettings) -> dict[str, Any]:
+    """The distance and direction networks of ``fields="trained"`` (none for "noisy")."""
+    if s.fields != "trained":
+        return {}
+    from ..model import load_model
+
+    nets: dict[str, Any] = {}
+    for kind, path in (("distance", s.distance_ckpt), ("direction", s.direction_ckpt)):
+        if path is None:
+            raise ValueError(f"{kind}_ckpt: --fields trained needs a {kind} checkpoint")
+        nets[kind] = load_model(path)
+        if getattr(nets[kind], "field", "distance") != kind:
+            raise ValueError(f"{kind}_ckpt: {path} holds a {nets[kind].field} network")
+    return nets
+
+
+def _vote_setup(s: ToySettings, nets: Mapping[str, Any]) -> _VoteSetup:
+    """The distance vote's limit and threshold (the trained network's own, as
+    ``PoseEstimator`` takes them, where not given), refinement and pose weighting."""
+    max_distance, threshold = s.max_distance, s.threshold
+    if "distance" in nets:
+        meta = nets["distance"].checkpoint_meta
+        tuned = meta.get("vote") or {}
+        if max_distance is None:
+            max_distance = tuned.get("max_distance", (meta.get("config") or {}).get("max_distance"))
+        if threshold is None:
+            threshold = tuned.get("threshold")
+    refine: bool | Refinement = False
+    if s.refine:
+        refine = "log" if s.fields == "trained" else "distance"
+    return _VoteSetup(
+        threshold=PAPER_THRESHOLD if threshold is None else float(threshold),
+        max_distance=max_distance,
+        distance_refine=refine,
+        weighted=s.weighted and s.refine,
+    )
+
+
+def _scene_fields(item, s: ToySettings, nets, rng) -> tuple[np.ndarray, np.ndarray]:
+    """One scene's distance (K, H, W) and direction (K, 2, H, W) fields."""
+    if s.fields == "noisy":
+        h, w = item["mask"].shape
+        return noisy_fields(
+            item["keypoints_2d"],
+            h,
+            w,
+            rng,
+            sigma=s.sigma,
+            sigma_rel=s.sigma_rel,
+            outliers=s.outliers,
+        )
+    dist = nets["distance"].predict_fields(item["image"]).distances[0]
+    dirs = nets["direction"].predict_fields(item["image"]).directions[0]
+    return dist, dirs
+
+
+def _scene_errors(item, dist, dirs, voters, s: ToySettings, setup: _VoteSetup, ds) -> dict:
+    """The three methods' roll-invariant projection errors (px) of one scene over ``voters``
+    (inf where no pose came out)."""
+    from ..voting import vote
+    from ..voting.direction import direction_vote
+
+    pts, kps3 = ds.mesh.vertices, ds.keypoints_3d
+    if not voters.any():
+        return {m: float("inf") for m in METHODS}
+    res = vote(
+        dist,
+        voters,
+        n_voters=s.n_voters,
+        n_triplets=s.n_triplets,
+        threshold=setup.threshold,
+        max_distance=setup.max_distance,
+        seed=s.vote_seed,
+        refine=setup.distance_refine,
+    )
+    out = {"distance": _pose_error(res, item, pts, kps3, setup.weighted, voters)}
+    for m, cos in (("direction", s.cos_threshold), ("direction_tight", s.tight_cos_threshold)):
+        res = direction_vote(
+            dirs,
+            voters,
+            n_voters=s.n_voters,
+            n_hypotheses=s.n_triplets * 3,
+            cos_threshold=cos,
+            seed=s.vote_seed,
+            refine=s.refine,
+        )
+        out[m] = _pose_error(res, item, pts, kps3, setup.weighted, voters)
+    return out
+
+
+def _summary(errors: dict, s: ToySettings, setup: _VoteSetup) -> dict[str, Any]:
+    """Accuracies at 1, 2 and 5 px, median errors, the paper's numbers and the settings."""
+    at_px: dict[str, Any] = {}
+    for p in THRESHOLDS:
+        at_px[f"{p:g}"] = {
+            m: {c: float(np.mean(np.asarray(v) < p)) for c, v in cols.items()}
+            for m, cols in errors.items()
+        }
+    out: dict[str, Any] = dict(at_px["1"])
+    out["at_px"] = at_px
+    out["median_px"] = {
+        m: {c: float(np.median(v)) for c, v in cols.items()} for m, cols in errors.items()
+    }
+    out["paper"] = PAPER
+    settings_d = asdict(s)
+    settings_d["max_distance"] = setup.max_distance
+    settings_d["threshold"] = setup.threshold
+    settings_d["n_hypotheses_direction"] = s.n_triplets * 3
+    settings_d["distance_refine"] = setup.distance_refine
+    out["settings"] = settings_d
+    return out
+
+
 def toy_table(settings: ToySettings, *, progress: bool = True) -> dict[str, Any]:
     """Measure the table; returns the JSON-ready dict (see :func:`format_table`).
+
+    Steps: check the settings; load the networks ("trained"); resolve the votes' settings; per
+    validation scene, its fields, then for each voter set (the mask, the occluded mask) the
+    three methods' errors; the summary.
 
     Returns:
         ``{"distance": {"mask": a, "occluded": b}, "direction": {...}, "direction_tight": {...},
@@ -170,113 +314,24 @@ def toy_table(settings: ToySettings, *, progress: bool = True) -> dict[str, Any]
     from tqdm.auto import tqdm
 
     from ..data.toy import SwabDataset
-    from ..voting import vote
-    from ..voting.direction import direction_vote
 
     s = settings
-    if s.fields not in ("noisy", "trained"):
-        raise ValueError(f"fields: expected 'noisy' or 'trained', got {s.fields!r}")
-    if not is_int(s.n) or s.n < 1:
-        raise ValueError(f"n: expected an int >= 1, got {s.n!r}")
-    nets: dict[str, Any] = {}
-    if s.fields == "trained":
-        from ..model import load_model
-
-        for kind, path in (("distance", s.distance_ckpt), ("direction", s.direction_ckpt)):
-            if path is None:
-                raise ValueError(f"{kind}_ckpt: --fields trained needs a {kind} checkpoint")
-            nets[kind] = load_model(path)
-            if getattr(nets[kind], "field", "distance") != kind:
-                raise ValueError(f"{kind}_ckpt: {path} holds a {nets[kind].field} network")
-    max_distance, threshold = s.max_distance, s.threshold
-    if "distance" in nets:  # the network's own vote settings, as PoseEstimator takes them
-        meta = nets["distance"].checkpoint_meta
-        tuned = meta.get("vote") or {}
-        if max_distance is None:
-            max_distance = tuned.get("max_distance", (meta.get("config") or {}).get("max_distance"))
-        if threshold is None:
-            threshold = tuned.get("threshold")
-    threshold = PAPER_THRESHOLD if threshold is None else float(threshold)
-    weighted = s.weighted and s.refine
+    _check_settings(s)
+    nets = _networks(s)
+    setup = _vote_setup(s, nets)
     ds = (
         SwabDataset.split("val", s.n, size=s.size)
         if s.seed is None
         else SwabDataset(s.n, seed=s.seed, size=s.size)
     )
-    pts = ds.mesh.vertices
-    kps3 = ds.keypoints_3d
-    distance_refine: bool | Refinement = False
-    if s.refine:
-        distance_refine = "log" if s.fields == "trained" else "distance"
-    methods = ("distance", "direction", "direction_tight")
-    errors: dict[str, dict[str, list[float]]] = {m: {"mask": [], "occluded": []} for m in methods}
+    errors: dict[str, dict[str, list[float]]] = {m: {"mask": [], "occluded": []} for m in METHODS}
     rng = np.random.default_rng(np.random.SeedSequence([s.vote_seed, 7]))
     for item in tqdm(ds, total=len(ds), desc="toy-table", disable=not progress):
-        h, w = item["mask"].shape
-        if s.fields == "noisy":
-            dist, dirs = noisy_fields(
-                item["keypoints_2d"],
-                h,
-                w,
-                rng,
-                sigma=s.sigma,
-                sigma_rel=s.sigma_rel,
-                outliers=s.outliers,
-            )
-        else:
-            dist = nets["distance"].predict_fields(item["image"]).distances[0]
-            dirs = nets["direction"].predict_fields(item["image"]).directions[0]
+        dist, dirs = _scene_fields(item, s, nets, rng)
         for column, key in (("mask", "mask"), ("occluded", "mask_occluded")):
-            voters = item[key]
-            if not voters.any():
-                for m in methods:
-                    errors[m][column].append(float("inf"))
-                continue
-            res = vote(
-                dist,
-                voters,
-                n_voters=s.n_voters,
-                n_triplets=s.n_triplets,
-                threshold=threshold,
-                max_distance=max_distance,
-                seed=s.vote_seed,
-                refine=distance_refine,
-            )
-            errors["distance"][column].append(_pose_error(res, item, pts, kps3, weighted, voters))
-            for m, cos in (
-                ("direction", s.cos_threshold),
-                ("direction_tight", s.tight_cos_threshold),
-            ):
-                res = direction_vote(
-                    dirs,
-                    voters,
-                    n_voters=s.n_voters,
-                    n_hypotheses=s.n_triplets * 3,
-                    cos_threshold=cos,
-                    seed=s.vote_seed,
-                    refine=s.refine,
-                )
-                errors[m][column].append(_pose_error(res, item, pts, kps3, weighted, voters))
-    out: dict[str, Any] = {}
-    at_px: dict[str, Any] = {}
-    for p in THRESHOLDS:
-        at_px[f"{p:g}"] = {
-            m: {c: float(np.mean(np.asarray(v) < p)) for c, v in cols.items()}
-            for m, cols in errors.items()
-        }
-    out.update(at_px["1"])
-    out["at_px"] = at_px
-    out["median_px"] = {
-        m: {c: float(np.median(v)) for c, v in cols.items()} for m, cols in errors.items()
-    }
-    out["paper"] = PAPER
-    settings_d = asdict(s)
-    settings_d["max_distance"] = max_distance
-    settings_d["threshold"] = threshold
-    settings_d["n_hypotheses_direction"] = s.n_triplets * 3
-    settings_d["distance_refine"] = distance_refine
-    out["settings"] = settings_d
-    return out
+            for m, e in _scene_errors(item, dist, dirs, item[key], s, setup, ds).items():
+                errors[m][column].append(e)
+    return _summary(errors, s, setup)
 
 
 def format_table(result: dict[str, Any]) -> str:

@@ -100,7 +100,7 @@ def _denormalise(R: np.ndarray, t_n: np.ndarray, c: np.ndarray, s: float) -> np.
 
 def _finite_pose(R: np.ndarray, t: np.ndarray, what: str) -> None:
     """The safety net after OpenCV: a NaN or non-rotation result is an error, never a pose."""
-    ok = np.all(np.isfinite(R)) and np.all(np.isfinite(t))
+    ok = bool(np.all(np.isfinite(R)) and np.all(np.isfinite(t)))
     if ok:
         ok = bool(np.abs(R.T @ R - np.eye(3)).max() < 1e-6 and np.linalg.det(R) > 0)
     if not ok:
