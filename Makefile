@@ -3,6 +3,11 @@
 VENV ?= $(HOME)/.cache/kdfvote/venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.kdfvote-deps-$(shell cat pyproject.toml | sha1sum | cut -c1-12)
+# `make demo` runs in a venv of its own with what a user installs for inference, no torch:
+# pip install ".[onnx]" (editable, so Python edits show at once; Rust edits rebuild it).
+DEMO_VENV ?= $(HOME)/.cache/kdfvote/venv-demo
+DEMO_STAMP := $(DEMO_VENV)/.kdfvote-demo-$(shell cat pyproject.toml | sha1sum | cut -c1-12)
+RUST_SOURCES := Cargo.toml Cargo.lock $(wildcard rust/*/Cargo.toml rust/*/src/*.rs rust/*/src/*/*.rs)
 
 .DEFAULT_GOAL := help
 .PHONY: help venv build-dev test test-rust test-python lint wheel sdist bench demo clean
@@ -49,8 +54,15 @@ bench: build-dev ## benchmarks: vote, renderer, training speed (tables + bench/r
 	$(PY) bench/vote.py
 	@for b in bench/render.py bench/train_speed.py; do test ! -f $$b || $(PY) $$b || exit 1; done
 
-demo: build-dev ## the quickstart demo: synthetic field -> vote -> error
-	$(VENV)/bin/kdfvote demo
+$(DEMO_STAMP): pyproject.toml $(RUST_SOURCES)
+	@test -x $(DEMO_VENV)/bin/python || python3 -m venv $(DEMO_VENV)
+	$(DEMO_VENV)/bin/python -m pip install -q --upgrade pip
+	$(DEMO_VENV)/bin/python -m pip install -q -e ".[onnx]"
+	@rm -f $(DEMO_VENV)/.kdfvote-demo-*
+	@touch $@
+
+demo: $(DEMO_STAMP) ## the quickstart: a torch-free venv with pip install ".[onnx]" (once), then kdfvote demo
+	$(DEMO_VENV)/bin/kdfvote demo
 
 clean: ## remove build outputs (not the cached venv)
 	cargo clean

@@ -38,6 +38,19 @@ def require_data(*parts: str) -> Path:
     return path
 
 
+def correspondences(K, seed: int = 1):
+    """Eight 3D points in a 100 mm cube, their exact projections with ``K`` (3, 3), and the pose
+    (R = I, t = (10, -5, 600) mm): PnP and pose tests' shared scene."""
+    import numpy as np
+
+    from kdfvote.geometry import project
+
+    rng = np.random.default_rng(seed)
+    obj = rng.uniform(-50, 50, (8, 3))
+    R, t = np.eye(3), np.array([10.0, -5.0, 600.0])
+    return obj, project(obj, K, R, t), R, t
+
+
 def pytest_report_header(config):  # noqa: D103
     del config
     return f"kdfvote: KDFVOTE_REQUIRE_ALL={int(REQUIRE_ALL)} data={DATA}"

@@ -220,3 +220,84 @@ class TestTiny:
             BOPDataset(tiny).mesh(2)
         with pytest.raises(IndexError):
             ds[5]
+
+
+# --------------------------------------------- malformed BOP folders (from test_hardening.py)
+@pytest.fixture
+def bop(tmp_path):
+    """A one-frame BOP folder: a 640x480 image, a cube, its camera."""
+    from test_mesh import write_ply
+
+    cv2 = require("cv2")
+    require("trimesh")
+    (tmp_path / "models").mkdir()
+    write_ply(tmp_path / "models" / "obj_000001.ply")
+    (tmp_path / "models" / "models_info.json").write_text(json.dumps({"1": {"diameter": 69.3}}))
+    d = tmp_path / "test" / "000001"
+    (d / "rgb").mkdir(parents=True)
+    cv2.imwrite(str(d / "rgb" / "000000.png"), np.full((480, 640, 3), 50, np.uint8))
+    gt = {"0": [{"cam_R_m2c": np.eye(3).ravel().tolist(), "cam_t_m2c": [0, 0, 400], "obj_id": 1}]}
+    (d / "scene_gt.json").write_text(json.dumps(gt))
+    cam = {"0": {"cam_K": [500, 0, 319.5, 0, 500, 239.5, 0, 0, 1]}}
+    (d / "scene_camera.json").write_text(json.dumps(cam))
+    return tmp_path
+
+
+class TestMalformedFolders:
+    def test_a_mask_of_another_size_is_refused(self, bop):
+        cv2 = require("cv2")
+        from kdfvote.data.bop import BOPDataset
+
+        d = bop / "test" / "000001"
+        for sub in ("mask", "mask_visib"):
+            (d / sub).mkdir()
+            cv2.imwrite(str(d / sub / "000000_000000.png"), np.full((10, 10), 255, np.uint8))
+        with pytest.raises(ValueError, match=r"000000_000000.png: mask is \(10, 10\)"):
+            BOPDataset(bop)[0]
+
+    @pytest.mark.parametrize(
+        "name, content, match",
+        [
+            ("scene_gt.json", [1, 2], "scene_gt.json: expected a JSON object"),
+            ("scene_gt.json", {"abc": []}, "key 'abc' is not an integer"),
+            ("scene_gt.json", {"0": {"obj_id": 1}}, "expected a list of instances"),
+            ("scene_gt.json", {"0": [5]}, "instance 0: expected an object"),
+            ("scene_camera.json", {"0": {"depth_scale": 1}}, "no 'cam_K'"),
+            ("scene_camera.json", {"0": "x"}, "no 'cam_K'"),
+        ],
+    )
+    def test_malformed_json_structure_names_the_file(self, bop, name, content, match):
+        from kdfvote.data.bop import BOPDataset
+
+        (bop / "test" / "000001" / name).write_text(json.dumps(content))
+        with pytest.raises(ValueError, match=match):
+            BOPDataset(bop)
+
+    @pytest.mark.parametrize(
+        "cam_K, match",
+        [
+            ([500, 0, 319.5, 0, 500, 239.5, 0, 0, 2], "intrinsic matrix"),
+            ([0, 0, 319.5, 0, 500, 239.5, 0, 0, 1], "focal"),
+            ([500, 0, 319.5], "9"),
+        ],
+    )
+    def test_bad_camera_values(self, bop, cam_K, match):
+        from kdfvote.data.bop import BOPDataset
+
+        (bop / "test" / "000001" / "scene_camera.json").write_text(
+            json.dumps({"0": {"cam_K": cam_K}})
+        )
+        with pytest.raises(ValueError, match=match):
+            BOPDataset(bop)[0]
+
+    def test_bad_pose_values_and_models_info(self, bop):
+        from kdfvote.data.bop import BOPDataset
+
+        d = bop / "test" / "000001"
+        gt = {"0": [{"cam_R_m2c": [1, 0, 0], "cam_t_m2c": [0, 0, 400], "obj_id": 1}]}
+        (d / "scene_gt.json").write_text(json.dumps(gt))
+        with pytest.raises(ValueError, match="cam_R_m2c"):
+            BOPDataset(bop)[0]
+        (bop / "models" / "models_info.json").write_text(json.dumps([1]))
+        with pytest.raises(ValueError, match="models_info.json"):
+            BOPDataset(bop).diameter(1)

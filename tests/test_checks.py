@@ -21,7 +21,18 @@ class TestIsInt:
 
     @pytest.mark.parametrize(
         "v",
-        [True, np.bool_(False), 1.0, np.float32(2), 1 + 0j, None, "1", np.array(1), [1], Fraction(1)],
+        [
+            True,
+            np.bool_(False),
+            1.0,
+            np.float32(2),
+            1 + 0j,
+            None,
+            "1",
+            np.array(1),
+            [1],
+            Fraction(1),
+        ],
     )
     def test_everything_else(self, v):
         assert not is_int(v)
@@ -53,3 +64,22 @@ def test_one_integer_check():
             found.append(f"{path.relative_to(PACKAGE)}: {m.group(0)}")
     assert found == []
     assert SPELLED_OUT.search("if isinstance(n, bool) or not isinstance(n, (int, np.integer)):")
+
+
+def test_one_K_check_for_pnp_and_renderer():
+    """``check_intrinsics`` is the one K check: PnP and the renderer refuse a scaled K or one
+    with a nonzero below the diagonal with the same message (from test_hardening.py)."""
+    from conftest import correspondences, require
+
+    require("cv2")
+    from kdfvote.data.render import render
+    from kdfvote.geometry import solve_pnp
+
+    K = np.array([[500.0, 0, 320], [0, 500, 240], [0, 0, 1]])
+    obj, img, _, _ = correspondences(K)
+    tri = (np.array([[0, 0, 0], [10, 0, 0], [0, 10, 0]], float), np.array([[0, 1, 2]]))
+    for bad in (2 * K, K + np.array([[0, 0, 0], [0, 0, 0], [0, 1e-3, 0]])):
+        with pytest.raises(ValueError, match=r"K must be an intrinsic matrix \[\[fx"):
+            solve_pnp(obj, img, bad)
+        with pytest.raises(ValueError, match=r"K must be an intrinsic matrix \[\[fx"):
+            render(tri, (np.eye(3), [0, 0, 100.0]), bad, 16, 16)

@@ -285,3 +285,96 @@ def test_eval_model_fields_with_detections_and_workers(lmo_checkpoint, tmp_path)
     assert len(recs) == 2 and "no detection" in recs[1]["error"]  # the 2nd image has none
     assert "detections dets.json" in stem.with_suffix(".md").read_text()
     assert check_bop_csv(tmp_path / "r.csv")[0]
+
+
+# --------------------------------------------- predict's errors (from test_hardening.py)
+class FakeEstimator:
+    keypoints_3d = np.array([[0.0, 0, 0], [10, 0, 0], [0, 10, 0], [0, 0, 10]])
+
+    def estimate(self, image, K, roi=None):
+        from kdfvote.pipeline import Pose
+
+        return Pose(
+            np.eye(3), np.array([0, 0, 500.0]), np.zeros((4, 2)), np.ones(4), None, np.ones(4, bool)
+        )
+
+
+class TestPredictErrors:
+    def _err(self, capsys) -> list[str]:
+        return capsys.readouterr().err.strip().splitlines()
+
+    def test_missing_checkpoint_is_one_line(self, tmp_path, capsys):
+        require("cv2")
+        rc = main(
+            [
+                "predict",
+                str(tmp_path / "none.pt"),
+                "x.png",
+                "--K",
+                "500,500,320,240",
+                "--out",
+                str(tmp_path / "o"),
+            ]
+        )
+        err = self._err(capsys)
+        assert rc == 1 and len(err) == 1 and err[0].startswith("kdfvote: error:")
+        assert "none.pt" in err[0] and "Traceback" not in err[0]
+
+    def test_corrupt_checkpoint(self, tmp_path, capsys):
+        require("cv2")
+        require("torch")
+        (tmp_path / "bad.pt").write_bytes(b"\x00" * 100)
+        rc = main(
+            [
+                "predict",
+                str(tmp_path / "bad.pt"),
+                "x.png",
+                "--K",
+                "500,500,320,240",
+                "--out",
+                str(tmp_path / "o"),
+            ]
+        )
+        err = self._err(capsys)
+        assert rc == 1 and "bad.pt" in err[0] and "readable" in err[0]
+
+    @pytest.mark.parametrize("k", ["{not json", "1,2,3", '{"cam_K": [1, 2]}', "0,500,320,240"])
+    def test_bad_K_is_a_usage_error(self, tmp_path, capsys, k):
+        require("cv2")
+        if k.startswith("{"):
+            (tmp_path / "k.json").write_text(k)
+            k = str(tmp_path / "k.json")
+        assert main(["predict", "x.pt", "x.png", "--K", k, "--out", str(tmp_path / "o")]) == 2
+        err = self._err(capsys)
+        assert len(err) == 1 and err[0].startswith("kdfvote: error: --K")
+
+    def test_predict_keeps_what_succeeded(self, tmp_path, capsys, monkeypatch):
+        cv2 = require("cv2")
+        import kdfvote.pipeline as P
+
+        monkeypatch.setattr(
+            P.PoseEstimator, "from_checkpoint", classmethod(lambda cls, *a, **k: FakeEstimator())
+        )
+        good = tmp_path / "good.png"
+        cv2.imwrite(str(good), np.zeros((48, 64, 3), np.uint8))
+        (tmp_path / "bad.png").write_bytes(b"not a png")
+        out = tmp_path / "o"
+        rc = main(
+            [
+                "predict",
+                "ck.pt",
+                str(good),
+                str(tmp_path / "bad.png"),
+                str(tmp_path / "missing.png"),
+                "--K",
+                "500,500,32,24",
+                "--out",
+                str(out),
+            ]
+        )
+        assert rc == 1
+        poses = json.loads((out / "poses.json").read_text())
+        assert poses[str(good)]["t"] == [0, 0, 500.0]
+        assert "error" in poses[str(tmp_path / "bad.png")]
+        assert "error" in poses[str(tmp_path / "missing.png")]
+        assert (out / "good_pose.png").exists()

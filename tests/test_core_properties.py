@@ -264,3 +264,63 @@ class TestTwinsCoerceNothing:
     def test_num_threads_must_be_an_integer(self, bad):
         with pytest.raises(TypeError, match="^num_threads"):
             _core.score(np.zeros((1, 2)), self.PTS, self.R, 0.4, num_threads=bad)
+
+
+class TestErrorsNameTheArgument:
+    """The twins' errors name the argument (issue 11, from test_hardening.py)."""
+
+    @pytest.mark.parametrize(
+        "args, name",
+        [
+            ((np.zeros((3, 2, 1)), np.ones(3), np.zeros((1, 3), int)), "points"),
+            ((np.zeros((3, 2)), np.ones((3, 1)), np.zeros((1, 3), int)), "radii"),
+            ((np.zeros((3, 2)), np.ones(3), np.zeros(3, int)), "triplets"),
+            ((np.zeros((3, 2)), np.ones(3), [["a", "b", "c"]]), "triplets"),
+        ],
+    )
+    def test_core_hypotheses(self, args, name):
+        with pytest.raises((ValueError, TypeError), match=f"^{name}: expected"):
+            _core.hypotheses(*args)
+
+    @pytest.mark.parametrize(
+        "args, name",
+        [
+            ((np.zeros(2), np.zeros((3, 2)), np.ones(3), 0.4), "hyps"),
+            ((np.zeros((1, 2)), np.zeros((2, 3, 2)), np.ones(3), 0.4), "points"),
+            ((np.zeros((1, 2)), np.zeros((3, 2)), np.ones((3, 3)), 0.4), "radii"),
+            ((np.zeros((1, 2)), "abc", np.ones(3), 0.4), "points"),
+        ],
+    )
+    def test_core_score(self, args, name):
+        with pytest.raises((ValueError, TypeError), match=f"^{name}: expected"):
+            _core.score(*args)
+
+    @pytest.mark.parametrize(
+        "kw, name",
+        [
+            ({"threshold": None}, "threshold"),
+            ({"threshold": "a"}, "threshold"),
+            ({"num_threads": -1}, "num_threads"),
+            ({"num_threads": 2**64}, "num_threads"),
+        ],
+    )
+    def test_core_score_scalars(self, kw, name):
+        args = {"threshold": 0.4, **kw}
+        threshold = args.pop("threshold")
+        with pytest.raises((ValueError, TypeError), match=f"^{name}: expected"):
+            _core.score(np.zeros((1, 2)), np.zeros((3, 2)), np.ones(3), threshold, **args)
+        if name == "threshold":
+            with pytest.raises(TypeError, match="^threshold"):
+                reference.score(np.zeros((1, 2)), np.zeros((3, 2)), np.ones(3), threshold)
+
+    def test_reference_twins_name_unconvertible_arguments(self):
+        with pytest.raises(TypeError, match="^points"):
+            reference.hypotheses([["a", "b"]], [1.0], [[0, 0, 0]])
+        with pytest.raises(TypeError, match="^triplets"):
+            reference.hypotheses(np.zeros((3, 2)), np.ones(3), [[2**70, 0, 1]])
+
+    def test_reference_score_checks_the_shape_of_hyps(self):
+        pts, r = np.zeros((3, 2)), np.ones(3)
+        for twin in (reference.score, _core.score):
+            with pytest.raises(ValueError, match="hyps"):
+                twin(np.zeros((4, 3)), pts, r, 0.4)

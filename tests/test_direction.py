@@ -90,3 +90,34 @@ class TestDirectionWinnerAndRefinement:
         d = direction_field(kps, 64, 80)
         r = direction_vote(d, mask, cos_threshold=0.5, n_hypotheses=200)
         np.testing.assert_allclose(r.keypoints, kps, atol=1e-3)
+
+
+# --------------------------------------------- argument checks (from test_hardening.py)
+class TestDirectionArguments:
+    def test_direction_vote_mask_ndim(self):
+        d = np.ones((2, 2, 8, 8), np.float32)
+        with pytest.raises(ValueError, match="^mask: expected shape"):
+            direction_vote(d, np.ones((1, 8, 8)))
+        with pytest.raises(ValueError, match="^mask: expected shape"):
+            direction_vote(d[None], np.ones((8, 8)))
+
+    def test_cos_threshold_names_itself(self):
+        with pytest.raises(TypeError, match="cos_threshold"):
+            direction_vote(np.ones((1, 2, 4, 4), np.float32), np.ones((4, 4)), cos_threshold="a")
+
+    def test_nan_mask_pixels_are_refused(self):
+        d = np.ones((1, 2, 8, 8), np.float32)
+        with pytest.raises(ValueError, match="mask.*NaN"):
+            direction_vote(d, np.full((8, 8), np.nan))
+
+    @pytest.mark.parametrize(
+        "kw, name",
+        [
+            ({"n_voters": 2**64}, "n_voters"),
+            ({"seed": 2**64}, "seed"),
+            ({"num_threads": -1}, "num_threads"),
+        ],
+    )
+    def test_overflowing_integers(self, kw, name):
+        with pytest.raises(ValueError, match=f"^{name}"):
+            direction_vote(np.ones((1, 2, 8, 8), np.float32), np.ones((8, 8)), **kw)

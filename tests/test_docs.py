@@ -26,6 +26,7 @@ from __future__ import annotations
 import os
 import re
 import shlex
+import shutil
 import subprocess
 import sys
 import traceback
@@ -315,3 +316,53 @@ def test_a_failing_block_names_its_file_and_number(tmp_path: Path) -> None:
         run_block(blocks[1], namespace)
     with pytest.raises(pytest.fail.Exception, match=r"broken\.md block 3 .*exited 2"):
         run_block(blocks[2], namespace)
+
+
+def _section_first_command(doc: Path, heading: str) -> str:
+    """The first command of the first bash block under ``## heading`` of ``doc``."""
+    lines = doc.read_text(encoding="utf-8").splitlines()
+    start = lines.index(f"## {heading}") + 1
+    end = next((i for i in range(start, len(lines)) if lines[i].startswith("## ")), len(lines))
+    for block in parse_blocks(doc):
+        if start < block.line <= end and block.lang == "bash":
+            return shell_commands(block)[0]
+    raise AssertionError(f"{_rel(doc)}: no bash block under '## {heading}'")
+
+
+def _dry_run(target: str, **variables: str) -> str:
+    """What ``make -n TARGET`` would run from a fresh clone (venvs that do not exist yet)."""
+    args = [f"{k}={v}" for k, v in variables.items()]
+    out = subprocess.run(
+        ["make", "-n", "--no-print-directory", "-C", str(REPO), target, *args],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert out.returncode == 0, out.stderr
+    return out.stdout
+
+
+def test_readme_commands_set_themselves_up(tmp_path: Path) -> None:
+    """Issue 19 §1: the Quickstart's first command sets up and runs the demo, and the Tests
+    section's sets up and runs the whole suite, each from a fresh clone; the README shows them
+    as the Makefile runs them."""
+    readme = REPO / "README.md"
+    assert _section_first_command(readme, "Quickstart") == "make demo"
+    assert _section_first_command(readme, "Tests") == "make test"
+    if shutil.which("make") is None:
+        pytest.skip("make is not installed")
+    demo = _dry_run("demo", DEMO_VENV=str(tmp_path / "demo-venv"))
+    venv = str(tmp_path / "demo-venv")
+    assert f"python3 -m venv {venv}" in demo
+    assert f'{venv}/bin/python -m pip install -q -e ".[onnx]"' in demo
+    assert demo.strip().splitlines()[-1] == f"{venv}/bin/kdfvote demo"
+    assert "torch" not in demo  # inference needs no torch
+    test = _dry_run("test", VENV=str(tmp_path / "venv"))
+    venv = str(tmp_path / "venv")
+    assert (
+        f"python3 -m venv {venv}" in test
+        and f'{venv}/bin/python -m pip install -q -e ".[dev]"' in test
+    )
+    assert (
+        "cargo test" in test and test.strip().splitlines()[-1] == f"{venv}/bin/python -m pytest -q"
+    )

@@ -21,7 +21,7 @@ from kdfvote.geometry import (
     triangulate_stereo,
 )
 
-from conftest import require, require_data
+from conftest import correspondences, require, require_data
 
 cv2 = require("cv2")
 
@@ -623,3 +623,45 @@ class TestCheckRotations:
 
         with pytest.raises(ValueError, match=what):
             check_rotations(bad, "R")
+
+
+# --------------------------------------------- PnP settings and scales (from test_hardening.py)
+class TestPnPArguments:
+    K = np.array([[500.0, 0, 320], [0, 500, 240], [0, 0, 1]])
+
+    @pytest.mark.parametrize(
+        "kw, name",
+        [
+            ({"ransac_confidence": 2.0}, "ransac_confidence"),
+            ({"ransac_confidence": 0.0}, "ransac_confidence"),
+            ({"ransac_threshold": -1.0}, "ransac_threshold"),
+            ({"ransac_iterations": 0}, "ransac_iterations"),
+            ({"ransac_iterations": 2**31}, "ransac_iterations"),
+        ],
+    )
+    def test_ransac_settings(self, kw, name):
+        require("cv2")
+        from kdfvote.geometry import solve_pnp
+
+        obj, img, _, _ = correspondences(self.K)
+        with pytest.raises(ValueError, match=name):
+            solve_pnp(obj, img, self.K, ransac=True, **kw)
+
+    @pytest.mark.parametrize("scale", [1e-200, 1e155])
+    def test_extreme_covariance_scales(self, scale):
+        require("cv2")
+        from kdfvote.geometry import solve_pnp
+
+        obj, img, R, t = correspondences(self.K)
+        rng = np.random.default_rng(0)
+        img = img + rng.normal(0, 0.5, img.shape)
+        a = rng.uniform(0.5, 2.0, (8, 1, 1)) * np.array([[1.0, 0.3], [0.3, 1.0]])
+        K = self.K
+        R1, t1 = solve_pnp(obj, img, K, weights=a)
+        R2, t2 = solve_pnp(obj, img, K, weights=a * scale)
+        np.testing.assert_allclose(t2, t1, rtol=1e-6, atol=1e-6)
+        np.testing.assert_allclose(R2, R1, atol=1e-8)
+        bad = a.copy()
+        bad[3] = [[1.0, 1.0], [1.0, 1.0]]
+        with pytest.raises(ValueError, match=r"weights\[3\]"):
+            solve_pnp(obj, img, K, weights=bad * scale)

@@ -535,3 +535,53 @@ class TestNoNaNOrPlausibleNumbers:
             M.add(bad, self.T, np.eye(3), self.T, self.PTS)
         with pytest.raises(ValueError, match="pts must be a real numeric array"):
             M.add(np.eye(3), self.T, np.eye(3), self.T, self.PTS + 0j)
+
+
+# --------------------------------------------- bounded work, bad arguments (from test_hardening.py)
+class TestBoundedWork:
+    INFO = {"diameter": 10.0, "symmetries_continuous": [{"axis": [0, 0, 1], "offset": [0, 0, 0]}]}
+
+    @pytest.mark.parametrize("step", [1e-9, float("inf"), float("nan"), 0.0, -1.0, True, "0.1"])
+    def test_max_sym_disc_step_is_validated(self, step):
+        from kdfvote.evaluation.metrics import get_symmetry_transformations
+
+        with pytest.raises(ValueError, match="max_sym_disc_step"):
+            get_symmetry_transformations(self.INFO, step)
+
+    def test_large_steps_give_one_rotation(self):
+        from kdfvote.evaluation.metrics import MAX_SYM_STEPS, get_symmetry_transformations
+
+        assert len(get_symmetry_transformations(self.INFO, 10.0)) == 1
+        assert len(get_symmetry_transformations(self.INFO, 0.01)) == 315  # bop_toolkit's count
+        assert len(get_symmetry_transformations(self.INFO, np.pi / MAX_SYM_STEPS)) == MAX_SYM_STEPS
+
+    @pytest.mark.parametrize(
+        "info, where",
+        [
+            ({"symmetries_discrete": [[1, 2, 3]]}, "symmetries_discrete"),
+            ({"symmetries_continuous": [{"axis": [0, 0, 0], "offset": [0, 0, 0]}]}, "continuous"),
+            ({"symmetries_continuous": [{"offset": [0, 0, 0]}]}, "continuous"),
+            ({"symmetries_continuous": 5}, "symmetries_continuous"),
+        ],
+    )
+    def test_malformed_symmetries(self, info, where):
+        from kdfvote.evaluation.metrics import get_symmetry_transformations
+
+        with pytest.raises(ValueError, match=where):
+            get_symmetry_transformations(info, 0.01)
+
+
+class TestArgumentsNameThemselves:
+    def test_singular_rotations_in_re(self):
+        from kdfvote.evaluation.metrics import re
+
+        with pytest.raises(ValueError, match="R_gt must be a rotation matrix"):
+            re(np.eye(3), np.zeros((3, 3)))
+        with pytest.raises(ValueError, match=r"R_gt\[1\] must be a rotation matrix"):
+            re(np.stack([np.eye(3)] * 2), np.stack([np.eye(3), np.zeros((3, 3))]))
+
+    def test_accuracy_curve_thresholds_name_themselves(self):
+        from kdfvote.evaluation.metrics import accuracy_curve
+
+        with pytest.raises(ValueError, match="thresholds"):
+            accuracy_curve([1.0, 2.0], "x")

@@ -2,13 +2,18 @@
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
+import textwrap
+
 import numpy as np
 import pytest
 
 from kdfvote.data.mesh import Mesh, load_mesh
 from kdfvote.data.render import RenderResult, project_points, render, render_batch
 
-from conftest import require, require_data
+from conftest import REPO, require, require_data
 
 K = np.array([[500.0, 0.0, 159.5], [0.0, 500.0, 119.5], [0.0, 0.0, 1.0]])
 W, H = 320, 240
@@ -335,3 +340,54 @@ def test_trimesh_and_tuple_inputs():
     b = render((np.asarray(box.vertices), np.asarray(box.faces)), (EYE, [0, 0, 200.0]), K, W, H)
     np.testing.assert_array_equal(a.depth, b.depth)
     np.testing.assert_allclose(a.depth[a.mask(0)], 190.0, rtol=1e-6)
+
+
+# --------------------------------------------- limits and argument checks (from test_hardening.py)
+def _run_python_limited(code: str, timeout: float = 300) -> subprocess.CompletedProcess:
+    env = dict(os.environ, PYTHONPATH=str(REPO / "python"), RAYON_NUM_THREADS="2")
+    return subprocess.run(
+        [sys.executable, "-c", textwrap.dedent(code)],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env=env,
+    )
+
+
+class TestLimits:
+    def test_render_16384_squared_under_an_address_space_limit_raises(self):
+        # the outputs alone take 11 B/px = 2.8 GiB: more than the limit leaves
+        r = _run_python_limited("""
+            import resource
+            import numpy as np
+            from kdfvote.data.render import render
+            cube = (np.array([[0, 0, 0], [10, 0, 0], [0, 10, 0]], float), np.array([[0, 1, 2]]))
+            K = np.array([[100.0, 0, 8], [0, 100, 8], [0, 0, 1]])
+            pose = (np.eye(3), np.array([0, 0, 100.0]))
+            render(cube, pose, K, 16, 16)  # starts the thread pool before the limit
+            used = int(open("/proc/self/statm").read().split()[0]) * resource.getpagesize()
+            limit = used + (1 << 30)
+            resource.setrlimit(resource.RLIMIT_AS, (limit, limit))
+            try:
+                render(cube, pose, K, 16384, 16384)
+            except MemoryError as e:
+                assert "width" in str(e), e
+                print("MemoryError")
+        """)
+        assert r.returncode == 0, r.stderr[-2000:]
+        assert "MemoryError" in r.stdout
+
+    def test_render_size_bounds(self):
+        tri = (np.array([[0, 0, 0], [10, 0, 0], [0, 10, 0]], float), np.array([[0, 1, 2]]))
+        K = np.array([[100.0, 0, 8], [0, 100, 8], [0, 0, 1]])
+        with pytest.raises(ValueError, match="width"):
+            render(tri, (np.eye(3), [0, 0, 100.0]), K, 16385, 16)
+
+    @pytest.mark.parametrize("value", ["no", 1, None, np.array([True, False])])
+    def test_render_cull_backfaces_must_be_a_bool(self, value):
+        tri = (np.array([[0, 0, 0], [10, 0, 0], [0, 10, 0]], float), np.array([[0, 1, 2]]))
+        K = np.array([[100.0, 0, 8], [0, 100, 8], [0, 0, 1]])
+        with pytest.raises(TypeError, match="cull_backfaces"):
+            render(tri, (np.eye(3), [0, 0, 100.0]), K, 16, 16, cull_backfaces=value)
+        with pytest.raises(ValueError, match="num_threads"):
+            render(tri, (np.eye(3), [0, 0, 100.0]), K, 16, 16, num_threads=-1)

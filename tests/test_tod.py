@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -130,3 +132,42 @@ class TestTOD:
             TODDataset(tmp_path / "nowhere")
         with pytest.raises(FileNotFoundError, match="no TOD frames"):
             TODDataset(tmp_path)
+
+
+# --------------------------------------------- consistency checks (from test_hardening.py)
+class TestConsistency:
+    def _tod(self, folder: Path, fx: float = 500.0, n_right: int = 2) -> Path:
+        cv2 = require("cv2")
+        folder.mkdir(parents=True, exist_ok=True)
+
+        def record(n):
+            kps = "".join(
+                f"keypoints {{ u: {10 + i} v: 12 z: 0.5 visible: 1 }}\n" for i in range(n)
+            )
+            el = " ".join(f"element: {v}" for v in np.eye(4).ravel())
+            return (
+                f"kp_target {{ transform {{ {el} }}\n"
+                f"camera {{ fx: {fx} fy: 500 cx: 32 cy: 24 baseline: 0.12 }}\n{kps}}}\n"
+            )
+
+        (folder / "000000_L.pbtxt").write_text(record(2))
+        (folder / "000000_R.pbtxt").write_text(record(n_right))
+        for side in ("L", "R"):
+            cv2.imwrite(str(folder / f"000000_{side}.png"), np.zeros((48, 64, 3), np.uint8))
+        return folder
+
+    def test_tod_consistency(self, tmp_path):
+        assert TODDataset(self._tod(tmp_path / "ok"))[0]["keypoints_2d"].shape == (2, 2)
+        with pytest.raises(ValueError, match="fx must be"):
+            TODDataset(self._tod(tmp_path / "fx", fx=0.0))[0]
+        with pytest.raises(ValueError, match="000000_R.pbtxt: 3 keypoints"):
+            TODDataset(self._tod(tmp_path / "lr", n_right=3))[0]
+        cv2 = require("cv2")
+        cv2.imwrite(str(tmp_path / "ok" / "000000_mask.png"), np.zeros((10, 10), np.uint8))
+        with pytest.raises(ValueError, match="mask is"):
+            TODDataset(tmp_path / "ok")[0]
+
+    def test_deep_pbtxt(self):
+        assert parse_pbtxt("a { " * 60 + "}" * 60)["a"]
+        with pytest.raises(PbtxtError, match="nested deeper"):
+            parse_pbtxt("a { " * 100_000 + "}" * 100_000, source="deep.pbtxt")

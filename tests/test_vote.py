@@ -398,3 +398,63 @@ class TestDefaults:
                             f"{path.relative_to(root)}:{value.lineno} {name}={value.value}"
                         )
         assert found == []
+
+
+def _random_scene(k: int = 3, size: int = 32, seed: int = 0):
+    rng = np.random.default_rng(seed)
+    ys, xs = np.mgrid[:size, :size].astype(np.float64)
+    kps = rng.uniform(4, size - 4, (k, 2))
+    kdf = np.hypot(xs[None] - kps[:, 0, None, None], ys[None] - kps[:, 1, None, None])
+    mask = np.hypot(xs - size / 2, ys - size / 2) < size / 3
+    return kdf.astype(np.float32), mask, kps
+
+
+class TestNoSilentWrongResults:
+    """Issue 11's regressions of the vote (from test_hardening.py)."""
+
+    def test_torch_backend_compares_max_distance_in_float64(self):
+        require("torch")
+        kdf = np.full((1, 16, 16), 10.0, np.float32)
+        kdf[0, :8] = 3.0
+        mask = np.ones((16, 16), bool)
+        md = 10.000000001  # float32(md) == 10.0: a float32 comparison drops the 10.0 pixels
+        native = kdfvote.vote(kdf, mask, max_distance=md)
+        for backend in ("torch", "reference"):
+            other = kdfvote.vote(kdf, mask, max_distance=md, backend=backend)
+            assert other.n_voters.tolist() == native.n_voters.tolist() == [256]
+
+    def test_bool_fields_and_nan_mask_pixels_are_refused(self):
+        kdf, mask, _ = _random_scene()
+        with pytest.raises(TypeError, match="kdf"):
+            kdfvote.vote(kdf > 5, mask)
+        m = mask.astype(np.float32)
+        m[0, 0] = np.nan
+        for backend in ("native", "reference"):
+            with pytest.raises(ValueError, match="mask.*NaN"):
+                kdfvote.vote(kdf, m, backend=backend)
+
+    @pytest.mark.parametrize(
+        "kw, name",
+        [
+            ({"n_voters": 2**64}, "n_voters"),
+            ({"seed": 2**64}, "seed"),
+            ({"num_threads": -1}, "num_threads"),
+            ({"n_triplets": 2**70}, "n_triplets"),
+        ],
+    )
+    def test_overflowing_integers(self, kw, name):
+        kdf, mask, _ = _random_scene()
+        with pytest.raises(ValueError, match=f"^{name}"):
+            kdfvote.vote(kdf, mask, **kw)
+
+    def test_half_precision_torch_fields_are_converted(self):
+        torch = require("torch")
+        kdf, mask, _ = _random_scene()
+        want = kdfvote.vote(kdf.astype(np.float16).astype(np.float32), mask)
+        got = kdfvote.vote(torch.from_numpy(kdf).half(), torch.from_numpy(mask))
+        np.testing.assert_array_equal(got.keypoints, want.keypoints)
+        bf = torch.from_numpy(kdf).bfloat16()
+        got = kdfvote.vote(bf, mask)
+        np.testing.assert_array_equal(
+            got.keypoints, kdfvote.vote(bf.float().numpy(), mask).keypoints
+        )

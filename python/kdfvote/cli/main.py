@@ -105,6 +105,9 @@ def _run_command(name: str, argv: list[str]) -> int:
 
 
 def _run(argv: list[str]) -> int:
+    if not argv:  # a bare ``kdfvote``: the usage line and the commands, not an error line
+        build_parser().print_help(sys.stderr)
+        return 2
     # the global options come before the command; the first other word is the command
     i = next((i for i, a in enumerate(argv) if not a.startswith("-")), len(argv))
     if i < len(argv) and argv[i] in COMMANDS and not {"-h", "--help", "--version"} & set(argv[:i]):
