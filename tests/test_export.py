@@ -116,6 +116,33 @@ class TestOnnx:
         assert b.distances is None and b.directions.shape == (2, 2, 2, 40, 36)
         np.testing.assert_allclose(b.directions, a.directions, atol=1e-4)
 
+    def test_weights_are_stored_losslessly_compact(self, ckpt, onnx_path, tmp_path):
+        """A weights file's int8 and float16 numbers stay int8 and float16 in the ONNX file
+        (restored by Cast / Mul nodes onnxruntime folds at load): a third of the float32
+        export's size, the same fields as torch's."""
+        import onnx
+        from onnx import TensorProto
+
+        from kdfvote.export import compact_initializers
+        from kdfvote.model import load_model
+
+        w8 = export_weights(ckpt, tmp_path / "w8.pt", int8=True)
+        out = export_onnx(w8, tmp_path / "w8.onnx")
+        kinds = {t.data_type for t in onnx.load(out).graph.initializer}
+        assert {TensorProto.INT8, TensorProto.FLOAT16} <= kinds
+        assert out.stat().st_size < 0.4 * onnx_path.stat().st_size  # a float32 checkpoint's
+        images = np.random.default_rng(3).integers(0, 255, size=(1, 64, 64, 3), dtype=np.uint8)
+        a = load_model(w8).predict_fields(images, bf16=False)
+        b = OnnxKDFNet(out).predict_fields(images)
+        np.testing.assert_allclose(b.t, a.t, atol=1e-4)
+        np.testing.assert_allclose(b.mask, a.mask, atol=1e-5)
+        # float32 numbers that are neither stay float32: nothing is rounded
+        proto = onnx.load(onnx_path)
+        before = {t.name: t.data_type for t in proto.graph.initializer}
+        counts = compact_initializers(proto)
+        assert counts["int8"] == 0 and counts["float32"] > 0
+        assert {t.name: t.data_type for t in proto.graph.initializer} == before
+
     def test_not_an_export(self, tmp_path):
         import onnx
         from onnx import TensorProto, helper

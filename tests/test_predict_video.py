@@ -119,3 +119,31 @@ def test_a_bad_source_writes_nothing(scenes, clip, tmp_path, capsys):
     assert main(["predict", "swab", "--video", str(clip[1]), "--K", K, "--out", str(out)]) == 2
     assert "expected a video file" in capsys.readouterr().err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["empty", "junk.mp4"]
+
+
+def test_an_image_unlike_the_training_views_is_one_warning_line(scenes, tmp_path, capsys):
+    """The 768 x 256 strip of issue 20: a plain warning line on stderr (not Python's warning
+    format), the pose still written, with its confidence."""
+    strip = tmp_path / "strip.png"
+    cv2.imwrite(
+        str(strip), cv2.resize(cv2.cvtColor(scenes[0]["image"], cv2.COLOR_RGB2BGR), (768, 256))
+    )
+    argv = [
+        "predict",
+        "swab",
+        str(strip),
+        "--K",
+        "460,460,383.5,127.5",
+        "--out",
+        str(tmp_path / "p"),
+    ]
+    assert main([*argv, "--no-progress"]) == 0
+    err = capsys.readouterr().err
+    (line,) = [ln for ln in err.splitlines() if "unlike" in ln]
+    assert (
+        line.startswith("warning: image: unlike the network's training views")
+        and "768 x 256" in line
+    )
+    assert "UserWarning" not in err and "warnings.warn" not in err
+    (entry,) = json.loads((tmp_path / "p" / "poses.json").read_text()).values()
+    assert 0 <= entry["confidence"] < 0.5

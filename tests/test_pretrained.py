@@ -190,3 +190,62 @@ def test_an_image_unlike_the_training_views_warns(est):
     K_far[0, 0] = K_far[1, 1] = 2000.0
     with pytest.warns(UnlikeTrainingWarning, match="focal length"):
         fresh.estimate(item["image"], K_far)
+
+
+def test_no_progress_bar_text_among_the_report_lines(tmp_path, capsys):
+    """Issue 20: the tqdm bar and the report landed on one line. Where stderr is not a terminal
+    (here, captured) no bar is drawn, and the report is whole lines on stdout."""
+    from kdfvote.cli import main
+
+    assert main(["demo", "--n", "1", "--out", str(tmp_path / "d")]) == 0
+    out, err = capsys.readouterr()
+    assert "\r" not in err and "demo:" not in err and "it/s" not in err, err
+    lines = out.splitlines()
+    assert lines[0].startswith("1 held-out swab scenes") and lines[-1].startswith(
+        "wrote 1 pictures"
+    )
+
+
+NO_TORCH = """
+import sys
+from importlib.abc import MetaPathFinder
+
+class Block(MetaPathFinder):  # as if torch (and the onnx exporter) were not installed
+    def find_spec(self, name, path=None, target=None):
+        if name.partition(".")[0] in ("torch", "torchvision", "onnx"):
+            raise ModuleNotFoundError(f"No module named {name!r}", name=name)
+        return None
+
+sys.meta_path.insert(0, Block())
+import kdfvote.checkpoint, kdfvote.export, kdfvote.weights, kdfvote.cli.predict
+from kdfvote.data.toy import SwabDataset
+from kdfvote.pipeline import PoseEstimator
+from kdfvote.weights import pretrained_path
+
+item = SwabDataset(1, seed=4321)[0]
+for est in (PoseEstimator.pretrained("swab"),
+            PoseEstimator.from_checkpoint(pretrained_path("swab", "onnx"))):
+    pose = est.estimate(item["image"], item["K"])
+    assert type(est.network).__name__ == "OnnxKDFNet" and pose.confidence > 0.5
+try:
+    PoseEstimator.from_checkpoint(pretrained_path("swab"))
+except ImportError as e:
+    assert "torch is not installed" in str(e) and "--onnx" in str(e), e
+else:
+    raise AssertionError("a .pt loaded without torch")
+assert not any(m.partition(".")[0] == "torch" for m in sys.modules), "torch was imported"
+print("ok")
+"""
+
+
+def test_the_shipped_model_runs_without_torch():
+    """Issue 20: the [onnx] path imports torch nowhere (pipeline, export, weights, checkpoint,
+    the CLI); ``tests/test_wheel.py`` does the same from a fresh venv without torch."""
+    import subprocess
+    import sys
+
+    require("onnxruntime")
+    r = subprocess.run(
+        [sys.executable, "-c", NO_TORCH], capture_output=True, text=True, timeout=600
+    )
+    assert r.returncode == 0 and r.stdout.strip() == "ok", r.stderr[-2000:]

@@ -62,6 +62,7 @@ class SavableNet(Protocol):
     num_keypoints: int
     backbone_name: str
     r: float
+    model_args: dict[str, Any]  # what rebuilds the network (num_keypoints, backbone, field, ...)
 
     def state_dict(self) -> dict[str, Any]: ...
 

@@ -291,7 +291,6 @@ def _check_bool(name: str, value: Any) -> bool:
 
 
 def _pose_settings(
-    *,
     weighted: Any,
     method: Any,
     ransac: Any,
@@ -357,7 +356,8 @@ def _training_view(meta: dict[str, Any]) -> tuple[tuple[int, int] | None, np.nda
     config = meta.get("config") or {}
     if cam.get("K") is not None:
         size = cam.get("size")
-        return (tuple(int(v) for v in size) if size else None), np.asarray(cam["K"], float)
+        hw = (int(size[0]), int(size[1])) if size else None
+        return hw, np.asarray(cam["K"], float)
     if config.get("dataset") == "toy" and config.get("scene_size"):
         from .data.toy import SwabDataset
 
@@ -502,22 +502,12 @@ class PoseEstimator:
         self.max_distance = self._limit(max_distance, meta)
         self.r = None if r is None else float(r)
         self.bf16 = bf16
-        if isinstance(mask_threshold, bool) or not (
-            isinstance(mask_threshold, (int, float, np.number)) and 0 <= mask_threshold < 1
-        ):
-            raise ValueError(f"mask_threshold: expected a number in [0, 1), got {mask_threshold!r}")
-        self.mask_threshold = float(mask_threshold)
+        self.mask_threshold = _check_mask_threshold(mask_threshold)
         if solver not in (None, "pnp", "axis"):
             raise ValueError(f"solver: expected 'pnp', 'axis' or None, got {solver!r}")
         self.solver = solver or solver_for(self.keypoints_3d)
         self.pose_kwargs = _pose_settings(
-            weighted=weighted,
-            method=method,
-            ransac=ransac,
-            min_inlier_ratio=min_inlier_ratio,
-            min_voters=min_voters,
-            min_inliers=min_inliers,
-            onto_axis=onto_axis,
+            weighted, method, ransac, min_inlier_ratio, min_voters, min_inliers, onto_axis
         )
         given = {
             "n_voters": n_voters,
@@ -582,9 +572,7 @@ class PoseEstimator:
         from .weights import pretrained_path
 
         runtime = kw.get("runtime", "auto")
-        if runtime == "onnxruntime" or (
-            runtime == "auto" and not _installed("torch")
-        ):
+        if runtime == "onnxruntime" or (runtime == "auto" and not _installed("torch")):
             kw.pop("device", None)
             return cls.from_onnx(pretrained_path(name, "onnx"), **kw)
         est = cls.from_checkpoint(pretrained_path(name), **kw)
@@ -805,6 +793,14 @@ class PoseEstimator:
                     except ValueError as e:
                         results[i] = e
         return results
+
+
+def _check_mask_threshold(value: Any) -> float:
+    if isinstance(value, bool) or not (
+        isinstance(value, (int, float, np.number)) and 0 <= value < 1
+    ):
+        raise ValueError(f"mask_threshold: expected a number in [0, 1), got {value!r}")
+    return float(value)
 
 
 def _installed(module: str) -> bool:

@@ -282,7 +282,8 @@ def draw_pose(
         if len(pts) >= 3 and not is_collinear(pts):
             img = draw_box(img, K, R, t, box_corners(pts), rgb=rgb)
         else:
-            uv = _project(K, R, t, pts[[np.argmin(pts @ (pts[-1] - pts[0])), -1]])
+            along = pts @ (pts[-1] - pts[0])
+            uv = _project(K, R, t, pts[[int(np.argmin(along)), int(np.argmax(along))]])
             if uv is not None and np.abs(uv).max() < 1e6:
                 a, b = (tuple(int(round(v)) for v in p) for p in uv)
                 _cv2().line(img, a, b, tuple(int(c) for c in rgb), 3, _cv2().LINE_AA)

@@ -235,11 +235,11 @@ def _check_video(cv2, source: str) -> None:
         raise UsageError(f"--video: {source}: OpenCV cannot read a frame of it")
 
 
-def _estimator(args: argparse.Namespace):
-    """The estimator for MODEL, its extras checked first (a path's runtime, or a name's)."""
+def _check_extras(model: str) -> None:
+    """The extras MODEL needs (from its name alone): onnx for an .onnx file, torch for a
+    checkpoint, either for a shipped model (torch where installed); OpenCV and tqdm."""
     from ..weights import PRETRAINED
 
-    model = str(args.checkpoint)
     if model.endswith(".onnx"):
         _extras.check("predict", ("onnx",))
     elif not os.path.isfile(model) and model in PRETRAINED:
@@ -247,8 +247,13 @@ def _estimator(args: argparse.Namespace):
         _extras.check("predict", (*net, "geometry") if net == ("torch",) else net)
     else:
         _extras.check("predict", ("torch", "geometry"))
+
+
+def _estimator(args: argparse.Namespace):
+    """The estimator for MODEL: a file (checkpoint or .onnx), else a shipped model's name."""
     from ..pipeline import PoseEstimator
 
+    model = str(args.checkpoint)
     if not os.path.isfile(model):
         return PoseEstimator.pretrained(model)
     return PoseEstimator.from_checkpoint(model, device=args.device)
@@ -423,6 +428,7 @@ def run(args: argparse.Namespace) -> int:
     Returns 0 when every image (frame) gave a pose, 1 when any failed (the others are still
     written).
     """
+    _check_extras(str(args.checkpoint))  # a missing extra first: nothing else can run
     cv2 = _quiet_cv2()
     _check_inputs(args, cv2)
     K = _read_K(args.K)  # usage errors before anything is loaded

@@ -106,7 +106,7 @@ class VideoOut:
             if self.writer is None:
                 self.out.parent.mkdir(parents=True, exist_ok=True)
                 h, w = rgb.shape[:2]
-                fourcc = cv2.VideoWriter_fourcc(*self.codec)
+                fourcc = cv2.VideoWriter.fourcc(*self.codec)
                 self.writer = cv2.VideoWriter(str(self.tmp), fourcc, self.fps, (w, h))
                 if not self.writer.isOpened():
                     raise OSError(f"--out: {self.out}: OpenCV cannot write this video format")
