@@ -97,6 +97,79 @@ def _refinement(refine: Any) -> Refinement | None:
     return refine  # type: ignore[return-value]
 
 
+def _check_counts(n_voters: Any, n_triplets: Any, seed: Any, num_threads: Any):
+    """The vote's integer settings, checked: (n_voters, n_triplets, seed, num_threads)."""
+    n_voters = _check_int("n_voters", n_voters, 3)
+    n_triplets = _check_int("n_triplets", n_triplets, 1)
+    if n_triplets > MAX_TRIPLETS:
+        raise ValueError(
+            f"n_triplets: expected an integer in [1, {MAX_TRIPLETS}], got {n_triplets}"
+        )
+    seed = _check_int("seed", seed, 0)
+    if seed >= 2**64:
+        raise ValueError(f"seed: expected an integer in [0, 2**64), got {seed}")
+    if num_threads is not None:
+        num_threads = _check_int("num_threads", num_threads, 1)
+        if num_threads > MAX_THREADS:
+            raise ValueError(
+                f"num_threads: expected None or an integer in [1, {MAX_THREADS}], got {num_threads}"
+            )
+    return n_voters, n_triplets, seed, num_threads
+
+
+def _check_shapes(k: np.ndarray, m: np.ndarray, batched: bool) -> None:
+    """kdf (B, K, H, W) against mask (B, H, W), the batch axis already added (``batched``: the
+    input had one); the error for a channels-last field says so."""
+    want = (k.shape[0], k.shape[2], k.shape[3])
+    if m.shape != want and m.shape[1:] == k.shape[1:3]:
+        given, fix = (k.shape, "(0, 3, 1, 2)") if batched else (k.shape[1:], "(2, 0, 1)")
+        raise ValueError(
+            f"kdf: expected shape {'(B, K, H, W)' if batched else '(K, H, W)'} with the mask's "
+            f"(H, W) = {m.shape[1:]} last, got {given}: it looks transposed (channels last, "
+            f"{'(B, H, W, K)' if batched else '(H, W, K)'}); pass kdf.transpose{fix}"
+        )
+    if m.shape != want:
+        raise ValueError(f"mask: expected shape {want} to match kdf {k.shape}, got {m.shape}")
+    if k.shape[1] == 0:
+        raise ValueError("kdf: expected at least one keypoint field, got K = 0")
+
+
+def _arrays(kdf: Any, mask: Any) -> tuple[np.ndarray, np.ndarray, bool]:
+    """kdf as C-contiguous (B, K, H, W) float32, mask as (B, H, W) uint8 0/1, and whether the
+    input had a batch axis."""
+    k = _as_numpy(kdf, "kdf")
+    m = _as_numpy(mask, "mask")
+    _check_numeric("kdf", k.dtype, allow_bool=False)  # a bool field is a bug upstream
+    _check_numeric("mask", m.dtype)
+    if k.ndim not in (3, 4):
+        raise ValueError(f"kdf: expected shape (K, H, W) or (B, K, H, W), got ndim {k.ndim}")
+    batched = k.ndim == 4
+    if m.ndim != k.ndim - 1:
+        want = "(B, H, W)" if batched else "(H, W)"
+        raise ValueError(f"mask: expected shape {want} for kdf of shape {k.shape}, got {m.shape}")
+    if not batched:
+        k, m = k[None], m[None]
+    _check_shapes(k, m, batched)
+    k = np.ascontiguousarray(k, dtype=np.float32)  # no copy when already float32 C-order
+    return k, _mask_u8(m), batched
+
+
+def _check_values(k: np.ndarray, m: np.ndarray) -> None:
+    """NaN, infinite or negative distances and empty masks, as the native core finds them."""
+    bad = ~(np.isfinite(k) & (k >= 0))
+    if bad.any():
+        idx = tuple(int(i) for i in np.argwhere(bad)[0])
+        raise ValueError(
+            f"kdf: distances must be finite and >= 0, found {k[idx]} at index {list(idx)}"
+        )
+    empty = ~m.reshape(m.shape[0], -1).any(axis=1)
+    if empty.any():
+        raise ValueError(
+            "mask: expected at least one nonzero (object) pixel, "
+            f"mask {int(np.argmax(empty))} is empty"
+        )
+
+
 def prepare_inputs(
     kdf: Any,
     mask: Any,
@@ -116,68 +189,15 @@ def prepare_inputs(
     ``check_values`` also rejects NaN, infinite and negative distances and empty masks here (the
     native core does that itself, in one parallel pass).
     """
-    n_voters = _check_int("n_voters", n_voters, 3)
-    n_triplets = _check_int("n_triplets", n_triplets, 1)
-    if n_triplets > MAX_TRIPLETS:
-        raise ValueError(
-            f"n_triplets: expected an integer in [1, {MAX_TRIPLETS}], got {n_triplets}"
-        )
+    n_voters, n_triplets, seed, num_threads = _check_counts(n_voters, n_triplets, seed, num_threads)
     threshold = _check_positive("threshold", threshold)  # type: ignore[assignment]
     max_distance = _check_positive("max_distance", max_distance, allow_none=True)
-    seed = _check_int("seed", seed, 0)
-    if seed >= 2**64:
-        raise ValueError(f"seed: expected an integer in [0, 2**64), got {seed}")
-    if num_threads is not None:
-        num_threads = _check_int("num_threads", num_threads, 1)
-        if num_threads > MAX_THREADS:
-            raise ValueError(
-                f"num_threads: expected None or an integer in [1, {MAX_THREADS}], got {num_threads}"
-            )
     if strategy not in STRATEGIES:
         raise ValueError(f"strategy: expected 'exhaustive' or 'preemptive', got {strategy!r}")
     refinement = _refinement(refine)
-
-    k = _as_numpy(kdf, "kdf")
-    m = _as_numpy(mask, "mask")
-    _check_numeric("kdf", k.dtype, allow_bool=False)  # a bool field is a bug upstream
-    _check_numeric("mask", m.dtype)
-    if k.ndim not in (3, 4):
-        raise ValueError(f"kdf: expected shape (K, H, W) or (B, K, H, W), got ndim {k.ndim}")
-    batched = k.ndim == 4
-    if m.ndim != k.ndim - 1:
-        want = "(B, H, W)" if batched else "(H, W)"
-        raise ValueError(f"mask: expected shape {want} for kdf of shape {k.shape}, got {m.shape}")
-    if not batched:
-        k, m = k[None], m[None]
-    if m.shape != (k.shape[0], k.shape[2], k.shape[3]) and m.shape[1:] == k.shape[1:3]:
-        given, fix = (k.shape, "(0, 3, 1, 2)") if batched else (k.shape[1:], "(2, 0, 1)")
-        raise ValueError(
-            f"kdf: expected shape {'(B, K, H, W)' if batched else '(K, H, W)'} with the mask's "
-            f"(H, W) = {m.shape[1:]} last, got {given}: it looks transposed (channels last, "
-            f"{'(B, H, W, K)' if batched else '(H, W, K)'}); pass kdf.transpose{fix}"
-        )
-    if m.shape != (k.shape[0], k.shape[2], k.shape[3]):
-        raise ValueError(
-            f"mask: expected shape {(k.shape[0],) + k.shape[2:]} to match kdf {k.shape}, "
-            f"got {m.shape}"
-        )
-    if k.shape[1] == 0:
-        raise ValueError("kdf: expected at least one keypoint field, got K = 0")
-    k = np.ascontiguousarray(k, dtype=np.float32)  # no copy when already float32 C-order
-    m = _mask_u8(m)
+    k, m, batched = _arrays(kdf, mask)
     if check_values:
-        bad = ~(np.isfinite(k) & (k >= 0))
-        if bad.any():
-            idx = tuple(int(i) for i in np.argwhere(bad)[0])
-            raise ValueError(
-                f"kdf: distances must be finite and >= 0, found {k[idx]} at index {list(idx)}"
-            )
-        empty = ~m.reshape(m.shape[0], -1).any(axis=1)
-        if empty.any():
-            raise ValueError(
-                "mask: expected at least one nonzero (object) pixel, "
-                f"mask {int(np.argmax(empty))} is empty"
-            )
+        _check_values(k, m)
     return _VoteInputs(
         k,
         m,
