@@ -324,3 +324,23 @@ class TestErrorsNameTheArgument:
         for twin in (reference.score, _core.score):
             with pytest.raises(ValueError, match="hyps"):
                 twin(np.zeros((4, 3)), pts, r, 0.4)
+
+
+class TestSamplingCoercesNothing:
+    """The NumPy draws take integers only: a float count would silently draw another sample
+    (``np.arange(3.7)`` has 4 elements)."""
+
+    @pytest.mark.parametrize("bad", [3.7, 4.0, True, None, 1j])
+    def test_counts_seeds_and_tasks(self, bad):
+        cand = np.arange(20)
+        for kw in ({"n_voters": bad}, {"seed": bad}, {"task": bad}):
+            args = {"n_voters": 4, "seed": 0, "task": 0, **kw}
+            with pytest.raises(TypeError, match=f"^{next(iter(kw))}: expected an integer"):
+                sampling.sample_voters(cand, **args)
+        for kw in ({"n": bad}, {"count": bad}, {"seed": bad}, {"task": bad}):
+            args = {"n": 10, "count": 5, "seed": 0, "task": 0, **kw}
+            with pytest.raises(TypeError, match=f"^{next(iter(kw))}: expected an integer"):
+                sampling.sample_triplets(**args)
+        with pytest.raises(ValueError, match="^n: expected an integer >= 3"):
+            sampling.sample_triplets(2, 5, 0, 0)
+        assert sampling.sample_triplets(np.int64(10), np.uint8(5), 0, 0).shape == (5, 3)

@@ -6,7 +6,11 @@ native core, the NumPy reference and the torch backend all pick the same voters 
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
+
+from .._checks import _check_int
 
 _U64 = np.uint64
 _GAMMA = 0x9E3779B97F4A7C15
@@ -55,11 +59,17 @@ def below(key: int, counters: np.ndarray, n: np.ndarray | int) -> np.ndarray:
     return ((hi * n + ((lo * n) >> _U64(32))) >> _U64(32)).astype(np.int64)
 
 
+def _counts(**values: Any) -> tuple[int, ...]:
+    """Each value an integer >= 0 (a float would silently draw another sample), in order."""
+    return tuple(_check_int(name, v, 0) for name, v in values.items())
+
+
 def sample_voters(candidates: np.ndarray, n_voters: int, seed: int, task: int) -> np.ndarray:
     """``n_voters`` of ``candidates`` without replacement (partial Fisher-Yates), in draw order.
 
     With ``n_voters >= len(candidates)`` all candidates are kept in their order.
     """
+    n_voters, seed, task = _counts(n_voters=n_voters, seed=seed, task=task)
     n = len(candidates)
     if n_voters >= n:
         return candidates.copy()
@@ -74,6 +84,9 @@ def sample_voters(candidates: np.ndarray, n_voters: int, seed: int, task: int) -
 
 def sample_triplets(n: int, count: int, seed: int, task: int) -> np.ndarray:
     """(count, 3) int64 triplets of distinct indices in [0, n), n >= 3."""
+    n, count, seed, task = _counts(n=n, count=count, seed=seed, task=task)
+    if n < 3:
+        raise ValueError(f"n: expected an integer >= 3, got {n}")
     key = stream_key(seed, task, PURPOSE_TRIPLETS)
     i = np.arange(count, dtype=np.int64) * 3
     a = below(key, i, n)
