@@ -301,3 +301,75 @@ class TestMalformedFolders:
         (bop / "models" / "models_info.json").write_text(json.dumps([1]))
         with pytest.raises(ValueError, match="models_info.json"):
             BOPDataset(bop).diameter(1)
+
+
+class TestImageAgreesWithCameraAndAnnotation:
+    """An image whose size disagrees with camera.json, its cam_K or its annotation is an error
+    naming the file, not frames read with the wrong camera."""
+
+    def _write_image(self, bop, shape):
+        cv2.imwrite(str(bop / "test" / "000001" / "rgb" / "000000.png"), np.zeros(shape, np.uint8))
+
+    def test_camera_json_size(self, bop):
+        (bop / "camera.json").write_text(json.dumps({"width": 640, "height": 480}))
+        assert BOPDataset(bop)[0]["image"].shape == (480, 640, 3)
+        self._write_image(bop, (240, 320, 3))  # the image resized by half
+        with pytest.raises(ValueError, match=r"000000.png: image is 320x240, .*camera.json says"):
+            BOPDataset(bop)[0]
+        (bop / "camera.json").write_text(json.dumps({"width": 640.5, "height": 480}))
+        with pytest.raises(ValueError, match="camera.json: width and height must be integers"):
+            BOPDataset(bop)
+
+    def test_principal_point_outside_the_image(self, bop):
+        self._write_image(bop, (200, 300, 3))  # no camera.json: cam_K (cx 319.5, cy 239.5) tells
+        with pytest.raises(ValueError, match=r"000000.png: image is 300x200, but its camera"):
+            BOPDataset(bop)[0]
+
+    def test_visible_box_outside_the_image(self, bop):
+        d = bop / "test" / "000001"
+        info = {"0": [{"bbox_obj": [0, 0, 10, 10], "bbox_visib": [600, 400, 30, 30]}]}
+        (d / "scene_gt_info.json").write_text(json.dumps(info))
+        assert BOPDataset(bop, masks=False)[0]["bbox_visib"].tolist() == [600, 400, 30, 30]
+        info["0"][0]["bbox_visib"] = [600, 400, 100, 30]
+        (d / "scene_gt_info.json").write_text(json.dumps(info))
+        with pytest.raises(ValueError, match=r"scene_gt_info.json: image 0 instance 0 bbox_visib"):
+            BOPDataset(bop, masks=False)[0]
+        info["0"][0]["bbox_visib"] = [-1, -1, -1, -1]  # an invisible instance: not checked
+        (d / "scene_gt_info.json").write_text(json.dumps(info))
+        assert BOPDataset(bop, masks=False)[0]["bbox_visib"].tolist() == [-1, -1, -1, -1]
+
+
+class TestIntegerArguments:
+    @pytest.mark.parametrize("bad", [1.0, 1.5, 1 + 0j, None, True, np.array([1], object)])
+    def test_ids_must_be_integers(self, bop, bad):
+        ds = BOPDataset(bop, masks=False)
+        for call in (
+            lambda: ds.model_points(bad),  # 1.5 read object 1's model
+            lambda: ds.mesh(bad),
+            lambda: ds.diameter(bad),
+            lambda: ds.camera(bad, 0),
+            lambda: ds.camera(1, bad),
+            lambda: ds.image_path(1, bad),
+            lambda: ds.annotation(1, 0, bad),
+            lambda: ds.key(bad),
+            lambda: ds[bad],
+        ):
+            with pytest.raises(TypeError):
+                call()
+        with pytest.raises(TypeError, match="frame_cache"):
+            BOPDataset(bop, frame_cache=bad)
+        with pytest.raises(TypeError, match="obj_ids"):
+            BOPDataset(bop, obj_ids=[bad])
+
+    def test_annotation_is_public(self, bop):
+        a = BOPDataset(bop).annotation(1, 0, 0)
+        assert a["obj_id"] == 1 and a["t"].tolist() == [0, 0, 400]
+        np.testing.assert_array_equal(a["R"], np.eye(3))
+
+    def test_render_masks_size(self, bop):
+        ds = BOPDataset(bop)
+        with pytest.raises(TypeError, match="width"):
+            ds.render_masks(1, 0, (640.0, 480))
+        with pytest.raises(ValueError, match="size"):
+            ds.render_masks(1, 0, 640)
+        assert ds.render_masks(1, 0, (64, 48))["mask"].shape == (1, 48, 64)

@@ -43,3 +43,66 @@ class TestMeshChecks:
             load_mesh(tmp_path / "nan.ply")
         with pytest.raises(ValueError, match="vertices"):
             Mesh(np.array([[0, 0, np.inf]]), np.zeros((0, 3), int))
+
+
+class TestFaceIndices:
+    """Face indices are integers: floats with a fractional part were truncated (1.7 -> 1)."""
+
+    V = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]])
+
+    @pytest.mark.parametrize(
+        "faces",
+        [
+            np.array([[0, 1, 2.7]]),
+            np.array([[0, 1, np.nan]]),
+            np.array([[0, 1, np.inf]]),
+            [[0.5, 1, 2]],
+        ],
+    )
+    def test_fractional_or_non_finite_floats(self, faces):
+        from kdfvote.data.mesh import Mesh
+
+        with pytest.raises(TypeError, match="faces: expected integer vertex indices"):
+            Mesh(self.V, faces)
+
+    @pytest.mark.parametrize(
+        "faces",
+        [
+            np.array([[True, False, True]]),
+            np.array([[0, 1, 2]]) + 0j,
+            np.array([[0, 1, None]], object),
+            np.array([[0, 1, 2]], object),
+            np.array([["0", "1", "2"]]),
+        ],
+    )
+    def test_bool_complex_object_and_strings(self, faces):
+        from kdfvote.data.mesh import Mesh
+
+        with pytest.raises(TypeError, match="faces: expected \\(F, 3\\) integer indices"):
+            Mesh(self.V, faces)
+
+    @pytest.mark.parametrize(
+        "faces",
+        [
+            [[0, 1, 2], [0, 2, 3]],
+            np.array([[0, 1, 2], [0, 2, 3]], np.uint16),
+            np.array([[0, 1, 2.0], [0, 2, 3]]),
+        ],
+    )
+    def test_integers_and_whole_floats(self, faces):
+        from kdfvote.data.mesh import Mesh
+
+        m = Mesh(self.V, faces)  # whole-number floats (some readers give those) are exact
+        assert m.faces.dtype == np.int64
+        np.testing.assert_array_equal(m.faces, [[0, 1, 2], [0, 2, 3]])
+
+    def test_complex_or_object_vertices_and_colors(self):
+        from kdfvote.data.mesh import Mesh
+
+        faces = [[0, 1, 2]]
+        with pytest.raises(TypeError, match="vertices: expected \\(V, 3\\) real numbers"):
+            Mesh(self.V + 1j, faces)  # the imaginary part was dropped
+        with pytest.raises(TypeError, match="vertices"):
+            Mesh(np.array([[0, 0, None]] * 4, object), faces)
+        with pytest.raises(TypeError, match="colors"):
+            Mesh(self.V, faces, np.zeros((4, 3)) + 0j)

@@ -171,3 +171,65 @@ class TestConsistency:
         assert parse_pbtxt("a { " * 60 + "}" * 60)["a"]
         with pytest.raises(PbtxtError, match="nested deeper"):
             parse_pbtxt("a { " * 100_000 + "}" * 100_000, source="deep.pbtxt")
+
+
+class TestSilentResults:
+    """Non-finite keypoints and images of another size than the camera's are refused."""
+
+    def _tod(
+        self,
+        folder: Path,
+        kp: str = "u: 10 v: 12 z: 0.5",
+        res: str = "resx: 64 resy: 48",
+        image=(48, 64, 3),
+    ) -> Path:
+        cv2 = require("cv2")
+        folder.mkdir(parents=True, exist_ok=True)
+        el = " ".join(f"element: {v}" for v in np.eye(4).ravel())
+        record = (
+            f"kp_target {{ transform {{ {el} }}\n"
+            f"camera {{ fx: 500 fy: 500 cx: 32 cy: 24 baseline: 0.12 {res} }}\n"
+            f"keypoints {{ u: 5 v: 6 z: 0.4 }}\nkeypoints {{ {kp} }}\n}}\n"
+        )
+        for side in ("L", "R"):
+            (folder / f"000000_{side}.pbtxt").write_text(record)
+            cv2.imwrite(str(folder / f"000000_{side}.png"), np.zeros(image, np.uint8))
+        return folder
+
+    @pytest.mark.parametrize(
+        "kp",
+        [
+            "u: nan v: 12 z: 0.5",
+            "u: 10 v: inf z: 0.5",
+            "u: 10 v: 12 z: -inf",
+            "u: 10 v: 12 z: 0.5 visible: nan",
+        ],
+    )
+    def test_non_finite_keypoints(self, tmp_path, kp):
+        with pytest.raises(
+            ValueError, match=r"000000_L.pbtxt: keypoints.* must be finite, keypoint 1"
+        ):
+            TODDataset(self._tod(tmp_path, kp=kp))[0]
+        with pytest.raises(ValueError, match="must be finite"):
+            read_key_targets(tmp_path / "000000_L.pbtxt")
+
+    def test_image_size_against_the_record_camera(self, tmp_path):
+        assert TODDataset(self._tod(tmp_path / "ok"))[0]["image_left"].shape == (48, 64, 3)
+        with pytest.raises(
+            ValueError, match=r"000000_L.png: image is 32x24, 000000_L.pbtxt camera says 64x48"
+        ):
+            TODDataset(self._tod(tmp_path / "half", image=(24, 32, 3)))[0]
+
+    def test_image_size_against_data_params(self, tmp_path):
+        folder = self._tod(tmp_path, res="")
+        assert TODDataset(folder)[0]["image_left"].shape == (48, 64, 3)
+        (folder / "data_params.pbtxt").write_text("resx: 1280 resy: 720 num_kp: 2\n")
+        with pytest.raises(ValueError, match=r"image is 64x48, data_params.pbtxt says 1280x720"):
+            TODDataset(folder)[0]
+        (folder / "data_params.pbtxt").write_text("resx: 64.5 resy: 48\n")
+        with pytest.raises(ValueError, match="'resx' must be a whole number"):
+            TODDataset(folder).data_params()
+
+    def test_principal_point_outside_the_image(self, tmp_path):
+        with pytest.raises(ValueError, match="principal point"):
+            TODDataset(self._tod(tmp_path, res="", image=(20, 30, 3)))[0]

@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from .._checks import is_int
+from .._checks import _check_int, is_int
 from .mesh import Mesh, load_mesh
 from .render import render_batch
 
@@ -81,6 +81,12 @@ def _ids(values: Any, arg: str) -> list[int]:
         if not is_int(v):
             raise TypeError(f"{arg}: expected integer ids, got {v!r}")
     return [int(v) for v in out]
+
+
+def _frame_ids(scene_id: Any, im_id: Any) -> None:
+    """Scene and image ids are integers (a float 2.0 would find scene 2, 2.5 nothing)."""
+    _check_int("scene_id", scene_id, 0)
+    _check_int("im_id", im_id, 0)
 
 
 def read_image(path: Path, *, gray: bool = False) -> np.ndarray:
@@ -153,71 +159,85 @@ class BOPDataset:
             raise FileNotFoundError(f"BOP models folder not found: {self.models_dir}")
         keep_obj = None if obj_ids is None else set(_ids(obj_ids, "obj_ids"))
         self.masks = bool(masks)
+        self._frame_cache = _check_int("frame_cache", frame_cache, 1)
         wanted = self._read_targets(targets)
-        if scene_ids is None and wanted is not None:
-            scene_ids = sorted({s for s, _, _ in wanted})
-        if scene_ids is None:
-            scenes = sorted(int(p.name) for p in self.split_dir.iterdir() if p.name.isdigit())
-        else:
-            scenes = sorted(_ids(scene_ids, "scene_ids"))
-        self.scene_ids = scenes
+        self.scene_ids = self._scene_list(scene_ids, wanted)
         self._gt: dict[int, dict[int, list[dict]]] = {}
         self._cam: dict[int, dict[int, dict]] = {}
         self._info: dict[int, dict[int, list[dict]] | None] = {}
         self._index: list[tuple[int, int, int]] = []
-        for s in scenes:
-            d = self._scene_dir(s)
-            if not d.is_dir():
-                raise FileNotFoundError(f"BOP scene folder not found: {d}")
-            gt = _json_table(d / "scene_gt.json", "image id")
-            cam = _json_table(d / "scene_camera.json", "image id")
-            info_path = d / "scene_gt_info.json"
-            info = _json_table(info_path, "image id") if info_path.is_file() else None
-            self._gt[s], self._cam[s], self._info[s] = gt, cam, info
-            for im_id in sorted(gt):
-                if im_id not in cam:
-                    raise ValueError(f"{d / 'scene_camera.json'}: no camera for image {im_id}")
-                if not isinstance(cam[im_id], dict) or "cam_K" not in cam[im_id]:
-                    raise ValueError(f"{d / 'scene_camera.json'}: image {im_id} has no 'cam_K'")
-                if not isinstance(gt[im_id], list):
-                    raise ValueError(
-                        f"{d / 'scene_gt.json'}: image {im_id}: expected a list of "
-                        f"instances, got {type(gt[im_id]).__name__}"
-                    )
-                if info is not None and im_id in info and not isinstance(info[im_id], list):
-                    raise ValueError(
-                        f"{info_path}: image {im_id}: expected a list of "
-                        f"instances, got {type(info[im_id]).__name__}"
-                    )
-                keep = []
-                for gt_id, a in enumerate(gt[im_id]):
-                    if not isinstance(a, dict):
-                        raise ValueError(
-                            f"{d / 'scene_gt.json'}: image {im_id} instance "
-                            f"{gt_id}: expected an object, got {a!r}"
-                        )
-                    for key in ("cam_R_m2c", "cam_t_m2c", "obj_id"):
-                        if key not in a:
-                            raise ValueError(
-                                f"{d / 'scene_gt.json'}: image {im_id} instance {gt_id} "
-                                f"lacks {key!r}"
-                            )
-                    if not is_int(a["obj_id"]):
-                        raise ValueError(
-                            f"{d / 'scene_gt.json'}: image {im_id} instance "
-                            f"{gt_id}: obj_id must be an integer, got "
-                            f"{a['obj_id']!r}"
-                        )
-                    if keep_obj is None or int(a["obj_id"]) in keep_obj:
-                        keep.append(gt_id)
-                if wanted is not None:
-                    keep = self._select_targets(wanted, s, im_id, keep)
-                self._index.extend((s, im_id, g) for g in keep)
+        for s in self.scene_ids:
+            self._read_scene(s, keep_obj, wanted)
+        self._image_size = self._read_camera_size()
         self._meshes: dict[int, Mesh] = {}
         self._points: dict[int, np.ndarray] = {}
         self._models_info: dict[int, dict] | None = None
         self._frames: OrderedDict[tuple[int, int], dict] = OrderedDict()
-        self._frame_cache = max(1, int(frame_cache))
+
+    def _scene_list(self, scene_ids, wanted) -> list[int]:
+        """The scenes read: ``scene_ids``, else the targets' scenes, else every scene folder."""
+        if scene_ids is None and wanted is not None:
+            return sorted({s for s, _, _ in wanted})
+        if scene_ids is None:
+            return sorted(int(p.name) for p in self.split_dir.iterdir() if p.name.isdigit())
+        return sorted(_ids(scene_ids, "scene_ids"))
+
+    def _read_scene(self, s: int, keep_obj: set[int] | None, wanted) -> None:
+        """One scene's annotation files, checked, and its selected instances into the index."""
+        d = self._scene_dir(s)
+        if not d.is_dir():
+            raise FileNotFoundError(f"BOP scene folder not found: {d}")
+        gt = _json_table(d / "scene_gt.json", "image id")
+        cam = _json_table(d / "scene_camera.json", "image id")
+        info_path = d / "scene_gt_info.json"
+        info = _json_table(info_path, "image id") if info_path.is_file() else None
+        self._gt[s], self._cam[s], self._info[s] = gt, cam, info
+        for im_id in sorted(gt):
+            if im_id not in cam:
+                raise ValueError(f"{d / 'scene_camera.json'}: no camera for image {im_id}")
+            if not isinstance(cam[im_id], dict) or "cam_K" not in cam[im_id]:
+                raise ValueError(f"{d / 'scene_camera.json'}: image {im_id} has no 'cam_K'")
+            for path, table in ((d / "scene_gt.json", gt), (info_path, info)):
+                if table is not None and im_id in table and not isinstance(table[im_id], list):
+                    raise ValueError(
+                        f"{path}: image {im_id}: expected a list of instances, got "
+                        f"{type(table[im_id]).__name__}"
+                    )
+            keep = self._instances(d / "scene_gt.json", im_id, gt[im_id], keep_obj)
+            if wanted is not None:
+                keep = self._select_targets(wanted, s, im_id, keep)
+            self._index.extend((s, im_id, g) for g in keep)
+
+    @staticmethod
+    def _instances(path: Path, im_id: int, anns: list, keep_obj: set[int] | None) -> list[int]:
+        """The gt_ids of an image's instances of the kept objects; malformed ones name the file."""
+        keep = []
+        for gt_id, a in enumerate(anns):
+            where = f"{path}: image {im_id} instance {gt_id}"
+            if not isinstance(a, dict):
+                raise ValueError(f"{where}: expected an object, got {a!r}")
+            for key in ("cam_R_m2c", "cam_t_m2c", "obj_id"):
+                if key not in a:
+                    raise ValueError(f"{where} lacks {key!r}")
+            if not is_int(a["obj_id"]):
+                raise ValueError(f"{where}: obj_id must be an integer, got {a['obj_id']!r}")
+            if keep_obj is None or int(a["obj_id"]) in keep_obj:
+                keep.append(gt_id)
+        return keep
+
+    def _read_camera_size(self) -> tuple[int, int] | None:
+        """(width, height) of the dataset's images from ``camera.json`` (BOP's camera file at the
+        root), or None without one."""
+        path = self.root / "camera.json"
+        if not path.is_file():
+            return None
+        cam = load_json(path)
+        if not isinstance(cam, dict) or "width" not in cam or "height" not in cam:
+            return None
+        w, h = cam["width"], cam["height"]
+        if not (is_int(w) and is_int(h) and w > 0 and h > 0):
+            raise ValueError(f"{path}: width and height must be integers > 0, got {w!r}, {h!r}")
+        return int(w), int(h)
 
     def _read_targets(self, targets) -> dict[tuple[int, int, int], int] | None:
         if targets is None:
@@ -279,14 +299,14 @@ class BOPDataset:
 
     def mesh(self, obj_id: int) -> Mesh:
         """The rendering mesh of ``obj_id`` (``models/obj_XXXXXX.ply``, mm), cached."""
-        obj_id = int(obj_id)
+        obj_id = _check_int("obj_id", obj_id, 0)
         if obj_id not in self._meshes:
             self._meshes[obj_id] = load_mesh(self.models_dir / f"obj_{obj_id:06d}.ply")
         return self._meshes[obj_id]
 
     def model_points(self, obj_id: int) -> np.ndarray:
         """(N, 3) float64 model vertices (mm) for metrics: from ``models_eval`` if present."""
-        obj_id = int(obj_id)
+        obj_id = _check_int("obj_id", obj_id, 0)
         if obj_id not in self._points:
             ev = self.root / "models_eval" / f"obj_{obj_id:06d}.ply"
             mesh = load_mesh(ev) if ev.is_file() else self.mesh(obj_id)
@@ -294,7 +314,7 @@ class BOPDataset:
         return self._points[obj_id]
 
     def _model_info(self, obj_id: int) -> dict:
-        info = self.models_info.get(int(obj_id))
+        info = self.models_info.get(_check_int("obj_id", obj_id, 0))
         if not isinstance(info, dict):
             raise ValueError(
                 f"{self.models_dir / 'models_info.json'}: no entry for object {obj_id}"
@@ -331,6 +351,8 @@ class BOPDataset:
     def annotation(self, scene_id: int, im_id: int, gt_id: int) -> dict:
         """The annotated pose of one instance: ``obj_id``, ``R`` (3, 3), ``t`` (3,) (mm), read
         from ``scene_gt.json`` (errors name the file, image and instance)."""
+        _frame_ids(scene_id, im_id)
+        _check_int("gt_id", gt_id, 0)
         a = self._gt[scene_id][im_id][gt_id]
         where = f"{self._scene_dir(scene_id) / 'scene_gt.json'}: image {im_id} instance {gt_id}"
         return {
@@ -343,11 +365,13 @@ class BOPDataset:
         """(3, 3) intrinsics of a frame."""
         from .._checks import check_intrinsics
 
+        _frame_ids(scene_id, im_id)
         where = f"{self._scene_dir(scene_id) / 'scene_camera.json'}: image {im_id} cam_K"
         K = _numbers(self._cam[scene_id][im_id]["cam_K"], 9, where).reshape(3, 3)
         return check_intrinsics(K, where)
 
     def image_path(self, scene_id: int, im_id: int) -> Path:
+        _frame_ids(scene_id, im_id)
         d = self._scene_dir(scene_id)
         for sub, ext in (("rgb", ".png"), ("rgb", ".jpg"), ("gray", ".tif"), ("gray", ".png")):
             p = d / sub / f"{im_id:06d}{ext}"
@@ -362,6 +386,8 @@ class BOPDataset:
 
     def key(self, i: int) -> tuple[int, int, int]:
         """(scene_id, im_id, gt_id) of item ``i``."""
+        if not is_int(i):
+            raise TypeError(f"index: expected an int, got {type(i).__name__}")
         return self._index[i]
 
     def __getitem__(self, i: int) -> dict:
@@ -406,6 +432,7 @@ class BOPDataset:
             bbox = _numbers(gi["bbox_obj"], 4, f"{where} bbox_obj")
             if "bbox_visib" in gi:
                 extra["bbox_visib"] = _numbers(gi["bbox_visib"], 4, f"{where} bbox_visib")
+                self._check_visible_box(extra["bbox_visib"], frame["image"].shape, where)
             if "visib_fract" in gi:
                 extra["visib_fract"] = float(
                     _numbers(gi["visib_fract"], 1, f"{where} visib_fract")[0]
@@ -428,6 +455,19 @@ class BOPDataset:
             **extra,
         }
 
+    def _check_visible_box(self, box: np.ndarray, shape: tuple[int, ...], where: str) -> None:
+        """A visible box (x, y, w, h) lies inside the image it was annotated on (1 px slack);
+        an invisible instance's box (w or h < 0) is not checked."""
+        x, y, bw, bh = (float(v) for v in box)
+        h, w = int(shape[0]), int(shape[1])
+        if bw < 0 or bh < 0:
+            return
+        if not (x >= -1 and y >= -1 and x + bw <= w + 1 and y + bh <= h + 1):
+            raise ValueError(
+                f"{where} bbox_visib {box.tolist()} lies outside its {w}x{h} image (the image "
+                "is not the one annotated: resized or cropped?)"
+            )
+
     def _projected_bbox(self, K: np.ndarray, a: dict) -> np.ndarray:
         from ..geometry import project
 
@@ -440,13 +480,32 @@ class BOPDataset:
         if key in self._frames:
             self._frames.move_to_end(key)
             return self._frames[key]
-        image = read_image(self.image_path(scene_id, im_id))
+        path = self.image_path(scene_id, im_id)
+        image = read_image(path)
         image.setflags(write=False)
-        frame = {"image": image, "K": self.camera(scene_id, im_id)}
+        K = self.camera(scene_id, im_id)
+        self._check_image_size(path, image.shape[:2], K)
+        frame = {"image": image, "K": K}
         self._frames[key] = frame
         while len(self._frames) > self._frame_cache:
             self._frames.popitem(last=False)
         return frame
+
+    def _check_image_size(self, path: Path, shape: tuple[int, ...], K: np.ndarray) -> None:
+        """The image agrees with the camera: the size ``camera.json`` gives, and a principal
+        point inside the image (a resized or cropped image breaks both)."""
+        h, w = int(shape[0]), int(shape[1])
+        if self._image_size is not None and (w, h) != self._image_size:
+            raise ValueError(
+                f"{path}: image is {w}x{h}, {self.root / 'camera.json'} says "
+                f"{self._image_size[0]}x{self._image_size[1]} (resized or cropped?)"
+            )
+        cx, cy = float(K[0, 2]), float(K[1, 2])
+        if not (0 <= cx <= w and 0 <= cy <= h):
+            raise ValueError(
+                f"{path}: image is {w}x{h}, but its camera's principal point ({cx:g}, {cy:g}) "
+                "lies outside it (scene_camera.json cam_K is for another image size)"
+            )
 
     def _rendered(self, scene_id: int, im_id: int) -> dict:
         frame = self._frame(scene_id, im_id)
@@ -465,7 +524,9 @@ class BOPDataset:
         bop_toolkit), ``px_count_all`` (n,) pixels of those padded silhouettes, ``depth`` (H, W)
         float32 of the frame.
         """
-        w, h = size
+        if not isinstance(size, (tuple, list)) or len(size) != 2:
+            raise ValueError(f"size: expected (width, height), got {size!r}")
+        w, h = _check_int("size[0] (width)", size[0], 1), _check_int("size[1] (height)", size[1], 1)
         anns = [self.annotation(scene_id, im_id, g) for g in range(len(self._gt[scene_id][im_id]))]
         obj_list = sorted({a["obj_id"] for a in anns})
         meshes = [self.mesh(o) for o in obj_list]

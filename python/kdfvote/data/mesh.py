@@ -17,9 +17,16 @@ class Mesh:
     """A triangle mesh in model units (BOP: millimetres).
 
     Attributes:
-        vertices: (V, 3) float64.
-        faces: (F, 3) int64 vertex indices.
+        vertices: (V, 3) float64 (given as real numbers: not complex, not objects).
+        faces: (F, 3) int64 vertex indices. Given as integers; a float array is taken only when
+            every value is a whole number (some readers return float indices), so 1.7 is never
+            truncated to 1; bool, complex, object and string arrays are refused.
         colors: (V, 3) float32 RGB in [0, 1], or None.
+
+    Raises:
+        TypeError: an array of the wrong kind (faces with fractional or non-integer values,
+            complex vertices, ...).
+        ValueError: wrong shapes, non-finite vertices, indices out of range.
     """
 
     vertices: np.ndarray
@@ -27,14 +34,8 @@ class Mesh:
     colors: np.ndarray | None = None
 
     def __post_init__(self) -> None:
-        try:
-            v = np.ascontiguousarray(self.vertices, dtype=np.float64)
-        except (TypeError, ValueError, OverflowError) as e:
-            raise TypeError(f"vertices: expected (V, 3) real numbers ({e})") from None
-        try:
-            f = np.ascontiguousarray(self.faces, dtype=np.int64)
-        except (TypeError, ValueError, OverflowError) as e:
-            raise TypeError(f"faces: expected (F, 3) integer indices ({e})") from None
+        v = _real_array(self.vertices, "vertices", "(V, 3) real numbers", np.float64)
+        f = _face_indices(self.faces)
         if v.ndim != 2 or v.shape[1] != 3:
             raise ValueError(f"vertices: expected shape (V, 3), got {v.shape}")
         if f.ndim != 2 or f.shape[1] != 3:
@@ -48,10 +49,7 @@ class Mesh:
             )
         c = self.colors
         if c is not None:
-            try:
-                c = np.ascontiguousarray(c, dtype=np.float32)
-            except (TypeError, ValueError, OverflowError) as e:
-                raise TypeError(f"colors: expected (V, 3) RGB values ({e})") from None
+            c = _real_array(c, "colors", "(V, 3) RGB values", np.float32)
             if c.shape != v.shape:
                 raise ValueError(f"colors: expected shape {v.shape}, got {c.shape}")
         for a in (v, f, c):
@@ -81,6 +79,43 @@ class Mesh:
     def __repr__(self) -> str:
         col = "colors" if self.colors is not None else "no colors"
         return f"Mesh({len(self.vertices)} vertices, {len(self.faces)} faces, {col})"
+
+
+def _real_array(x, name: str, what: str, dtype) -> np.ndarray:
+    """``x`` as a C-contiguous real array of ``dtype``: complex (its imaginary part would be
+    dropped), object (None would become NaN) and string arrays are a TypeError."""
+    try:
+        arr = np.asarray(x)
+    except (TypeError, ValueError, OverflowError) as e:
+        raise TypeError(f"{name}: expected {what} ({e})") from None
+    if arr.dtype.kind not in "biuf":
+        raise TypeError(f"{name}: expected {what}, got an array of dtype {arr.dtype}")
+    try:
+        return np.ascontiguousarray(arr, dtype=dtype)
+    except (TypeError, ValueError, OverflowError) as e:
+        raise TypeError(f"{name}: expected {what} ({e})") from None
+
+
+def _face_indices(x) -> np.ndarray:
+    """Face indices as int64: integers, or floats that are whole numbers (never truncated)."""
+    try:
+        arr = np.asarray(x)
+    except (TypeError, ValueError, OverflowError) as e:
+        raise TypeError(f"faces: expected (F, 3) integer indices ({e})") from None
+    if arr.dtype.kind in "iu":
+        if arr.size and arr.dtype.kind == "u" and arr.max() > np.iinfo(np.int64).max:
+            raise ValueError(f"faces: index {arr.max()} does not fit int64")
+        return np.ascontiguousarray(arr, dtype=np.int64)
+    if arr.dtype.kind == "f":
+        whole = np.isfinite(arr) & (arr == np.round(arr)) & (np.abs(arr) < 2.0**53)
+        if not np.all(whole):
+            bad = arr[~whole].ravel()[0]
+            raise TypeError(
+                f"faces: expected integer vertex indices, got {bad!r} in a {arr.dtype} array "
+                "(float indices are taken only when whole numbers)"
+            )
+        return np.ascontiguousarray(arr, dtype=np.int64)
+    raise TypeError(f"faces: expected (F, 3) integer indices, got an array of dtype {arr.dtype}")
 
 
 def as_mesh(obj) -> Mesh:

@@ -222,6 +222,14 @@ def _number(v: Any, key: str, source: str) -> float:
     return float(v)
 
 
+def _count(v: Any, key: str, source: str) -> int:
+    """An integer field (``resx``, ``num_kp``): an int, or a float with no fractional part."""
+    x = _number(v, key, source)
+    if not (np.isfinite(x) and x == int(x) and x >= 0):
+        raise ValueError(f"{source}: field {key!r} must be a whole number >= 0, got {v!r}")
+    return int(x)
+
+
 def _camera(msg: dict, source: str) -> dict[str, float]:
     cam = _message_field(msg, "camera", source)
     out = {}
@@ -266,6 +274,10 @@ def _target(msg: dict, source: str) -> dict[str, Any]:
         [_number(_one(k, "visible", source, 1.0), "keypoints.visible", source) for k in kps],
         dtype=np.float64,
     )
+    for name, values in (("keypoints (u, v, z)", uvz), ("keypoints.visible", vis)):
+        if not np.all(np.isfinite(values)):
+            i = int(np.flatnonzero(~np.all(np.isfinite(values.reshape(len(values), -1)), 1))[0])
+            raise ValueError(f"{source}: {name} must be finite, keypoint {i} is {values[i]}")
     return {
         "transform": el.reshape(4, 4),
         "camera": _camera(msg, source),
@@ -328,7 +340,7 @@ class TODDataset:
         path = folder / "data_params.pbtxt"
         msg = read_pbtxt(path)
         out: dict[str, Any] = {
-            k: int(_number(_one(msg, k, str(path)), k, str(path)))
+            k: _count(_one(msg, k, str(path)), k, str(path))
             for k in ("resx", "resy", "num_kp")
             if k in msg
         }
@@ -368,6 +380,8 @@ class TODDataset:
                 f"{folder / (frame + '_R.png')}: image is {image_right.shape[:2]}, the left "
                 f"image {image_left.shape[:2]}"
             )
+        for side, record in (("L", left), ("R", right)):
+            self._check_size(folder, frame, side, image_left.shape, record["kp_target"]["camera"])
         item = {
             "image_left": image_left,
             "image_right": image_right,
@@ -396,6 +410,30 @@ class TODDataset:
                     )
                 item[key] = m > 0
         return item
+
+    def _check_size(self, folder: Path, frame: str, side: str, shape, cam: dict) -> None:
+        """The image agrees with its record's camera (``resx``, ``resy``, a principal point
+        inside it) and with the folder's ``data_params.pbtxt`` (``resx``, ``resy``)."""
+        h, w = int(shape[0]), int(shape[1])
+        image = folder / f"{frame}_{side}.png"
+        sizes = [(f"{frame}_{side}.pbtxt camera", cam.get("resx"), cam.get("resy"))]
+        params = folder / "data_params.pbtxt"
+        if params.is_file():
+            dp = self.data_params(folder)
+            sizes.append(("data_params.pbtxt", dp.get("resx"), dp.get("resy")))
+            if "camera" in dp:
+                c = dp["camera"]
+                sizes.append(("data_params.pbtxt camera", c.get("resx"), c.get("resy")))
+        for where, rx, ry in sizes:
+            if rx is not None and ry is not None and (float(rx), float(ry)) != (w, h):
+                raise ValueError(
+                    f"{image}: image is {w}x{h}, {where} says {rx:g}x{ry:g} (resized or cropped?)"
+                )
+        if not (0 <= cam["cx"] <= w and 0 <= cam["cy"] <= h):
+            raise ValueError(
+                f"{image}: image is {w}x{h}, but {frame}_{side}.pbtxt's principal point "
+                f"({cam['cx']:g}, {cam['cy']:g}) lies outside it"
+            )
 
     def __iter__(self):
         for i in range(len(self)):
