@@ -322,6 +322,8 @@ class OnnxKDFNet:
         self.field = meta["model_args"].get("field", "distance")
         self.backbone_name = meta["model_args"].get("backbone")
         self.model_args = dict(meta["model_args"])
+        self.num_objects = int(self.model_args.get("num_objects", 1))
+        self.obj_ids = list(self.model_args.get("obj_ids") or range(self.num_objects))
         self.r = float(meta["r"])
         self.checkpoint_meta = {k: meta.get(k) for k in _META_FIELDS}
         self.output_names = [o.name for o in self.session.get_outputs()]
@@ -334,12 +336,30 @@ class OnnxKDFNet:
         outs = self.session.run(None, {"image": np.ascontiguousarray(x, dtype=np.float32)})
         return dict(zip(self.output_names, outs, strict=True))
 
-    def predict_fields(self, images: Any, r: float | None = None, *, bf16: bool | None = None):
+    def predict_fields(
+        self,
+        images: Any,
+        r: float | None = None,
+        *,
+        bf16: bool | None = None,
+        obj_id: int | None = None,
+    ):
         """As :meth:`kdfvote.model.KDFNet.predict_fields` (NumPy outputs; ``bf16`` ignored)."""
+        from .prediction import object_index
+
         del bf16
         r = self.r if r is None else float(r)
+        o = object_index(self.obj_ids, obj_id)
         out = self(_to_nchw(images))
-        mask = (1.0 / (1.0 + np.exp(-out["mask"][:, 0].astype(np.float64)))).astype(np.float32)
+        if self.num_objects > 1:  # object o's channels, its class probability as the mask
+            name = "kdf" if self.field == "distance" else "direction"
+            c = self.num_keypoints * (1 if self.field == "distance" else 2)
+            out[name] = out[name][:, o * c : (o + 1) * c]
+            z = out["mask"].astype(np.float64)
+            z = np.exp(z - z.max(axis=1, keepdims=True))
+            mask = (z[:, o + 1] / z.sum(axis=1)).astype(np.float32)
+        else:
+            mask = (1.0 / (1.0 + np.exp(-out["mask"][:, 0].astype(np.float64)))).astype(np.float32)
         if self.field == "direction":
             v = out["direction"]
             n, _, h, w = v.shape

@@ -347,25 +347,10 @@ class KDFNet(nn.Module):
         return Prediction(dist, mask, t)
 
     def object_index(self, obj_id: int | None) -> int:
-        """The index in :attr:`obj_ids` of ``obj_id`` (0 for a single-object network and None).
+        """The index in :attr:`obj_ids` of ``obj_id`` (:func:`kdfvote.prediction.object_index`)."""
+        from .prediction import object_index
 
-        Raises:
-            ValueError: ``obj_id`` missing for a network of several objects, or not one of its ids.
-        """
-        if obj_id is None:
-            if self.num_objects > 1:
-                raise ValueError(
-                    f"obj_id: this network poses {self.num_objects} objects {self.obj_ids}; "
-                    "say which (obj_id=...)"
-                )
-            return 0
-        if not is_int(obj_id):
-            raise TypeError(f"obj_id: expected an int, got {type(obj_id).__name__}")
-        if int(obj_id) not in self.obj_ids:
-            if self.num_objects == 1:
-                return 0  # a single-object network poses whatever id its caller gives it
-            raise ValueError(f"obj_id: expected one of {self.obj_ids}, got {obj_id}")
-        return self.obj_ids.index(int(obj_id))
+        return object_index(self.obj_ids, obj_id)
 
     # ----------------------------------------------------------------------------- weights I/O
     def load_pretrained(self, path: str | os.PathLike) -> list[str]:

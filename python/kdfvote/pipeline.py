@@ -8,6 +8,7 @@ pictures as PNG.
 
 from __future__ import annotations
 
+import copy
 import importlib.util
 import logging
 import os
@@ -425,7 +426,11 @@ class PoseEstimator:
     Args:
         model: a :class:`kdfvote.model.KDFNet` or :class:`kdfvote.export.OnnxKDFNet`
             (``model.checkpoint_meta`` supplies the defaults).
-        keypoints_3d: (K, 3) model keypoints (default: the checkpoint's).
+        keypoints_3d: (K, 3) model keypoints (default: the checkpoint's, the object's row of them
+            for a network of several objects).
+        obj_id: for a network of several objects (``model.obj_ids``, e.g. the shipped "lmo"
+            model's eight LM-O objects), the one this estimator poses; :meth:`for_object` gives
+            the estimator of another one on the same network.
         input_size: (H, W) to crop and resize to (default: from the checkpoint; None with
             ``crop="window"``).
         mask_threshold: mask probability in [0, 1) above which a pixel votes.
@@ -485,8 +490,15 @@ class PoseEstimator:
         min_voters: int = MIN_VOTERS,
         min_inliers: int = MIN_INLIERS,
         onto_axis: bool = True,
+        obj_id: int | None = None,
     ) -> None:
         meta = getattr(model, "checkpoint_meta", None) or {}
+        from .prediction import object_index
+
+        #: the object this estimator poses, for a network of several (``model.obj_ids``)
+        self.obj_id = obj_id
+        self._object = object_index(list(getattr(model, "obj_ids", None) or [0]), obj_id)
+        self._several = len(getattr(model, "obj_ids", None) or [0]) > 1
         if runtime not in RUNTIMES:
             raise ValueError(f"runtime: expected one of {RUNTIMES}, got {runtime!r}")
         self.model = model.eval()
@@ -494,7 +506,7 @@ class PoseEstimator:
         self._runner: Any = None  # what runs the forward, chosen at the first prediction
         self._onnx_file: str | None = None  # a file with the model's numbers (shipped models)
         self.field = getattr(model, "field", "distance")
-        self.keypoints_3d = _model_keypoints(keypoints_3d, meta)
+        self.keypoints_3d = _model_keypoints(keypoints_3d, meta, self._object)
         self.crop = (meta.get("config") or {}).get("crop", "object")
         if input_size is _FROM_MODEL:
             input_size = None if self.crop == "window" else meta.get("input_size")
@@ -581,6 +593,21 @@ class PoseEstimator:
         except ValueError:  # a tree without the export: the model is exported when it runs
             pass
         return est
+
+    def for_object(self, obj_id: int) -> PoseEstimator:
+        """This estimator for another object of the same network (a network of several
+        objects): the same settings and the same loaded network, that object's fields, mask
+        and keypoints."""
+        from .prediction import object_index
+
+        other = copy.copy(self)
+        other._object = object_index(list(getattr(self.model, "obj_ids", None) or [0]), obj_id)
+        other.obj_id = obj_id
+        meta = getattr(self.model, "checkpoint_meta", None) or {}
+        other.keypoints_3d = _model_keypoints(None, meta, other._object)
+        other.solver = solver_for(other.keypoints_3d)
+        other._warned = set()
+        return other
 
     @classmethod
     def from_onnx(cls, path: str | os.PathLike, *, providers=None, num_threads=None, **kw: Any):
@@ -705,6 +732,8 @@ class PoseEstimator:
             kw["r"] = self.r
         if self._takes_bf16():
             kw["bf16"] = bool(self.bf16)  # None: float32 (see the class docstring)
+        if self._several:
+            kw["obj_id"] = self.obj_id
         return kw
 
     def _takes_bf16(self) -> bool:
@@ -815,12 +844,14 @@ def _is_onnx(model: Any) -> bool:
     return type(model).__name__ == "OnnxKDFNet" and hasattr(model, "session")
 
 
-def _model_keypoints(keypoints_3d: Any, meta: dict[str, Any]) -> np.ndarray:
+def _model_keypoints(keypoints_3d: Any, meta: dict[str, Any], index: int = 0) -> np.ndarray:
     if keypoints_3d is None:
         keypoints_3d = (meta.get("object") or {}).get("keypoints_3d")
     if keypoints_3d is None:
         raise ValueError("keypoints_3d: not given and not in the model's checkpoint")
     kps = np.asarray(keypoints_3d, dtype=np.float64)
+    if kps.ndim == 3:  # a network of several objects: (O, K, 3), this estimator's object's
+        kps = kps[index]
     if kps.ndim != 2 or kps.shape[1] != 3 or len(kps) < 3 or not np.all(np.isfinite(kps)):
         raise ValueError(f"keypoints_3d: expected (K, 3) finite values, K >= 3, got {kps.shape}")
     return kps

@@ -9,7 +9,35 @@ from __future__ import annotations
 
 from typing import Any, NamedTuple
 
-__all__ = ["Prediction"]
+__all__ = ["Prediction", "object_index"]
+
+
+def object_index(obj_ids: list[int], obj_id: Any) -> int:
+    """The index in ``obj_ids`` (a network's objects) of ``obj_id``.
+
+    A network of one object poses whatever id its caller gives it (index 0, and None is fine);
+    one of several objects needs one of its ids.
+
+    Raises:
+        TypeError: ``obj_id`` is not an integer.
+        ValueError: ``obj_id`` missing for a network of several objects, or not one of its ids.
+    """
+    import numpy as np
+
+    if obj_id is None:
+        if len(obj_ids) > 1:
+            raise ValueError(
+                f"obj_id: this network poses {len(obj_ids)} objects {list(obj_ids)}; "
+                "say which (obj_id=...)"
+            )
+        return 0
+    if isinstance(obj_id, bool) or not isinstance(obj_id, (int, np.integer)):
+        raise TypeError(f"obj_id: expected an int, got {type(obj_id).__name__}")
+    if len(obj_ids) == 1:
+        return 0
+    if int(obj_id) not in obj_ids:
+        raise ValueError(f"obj_id: expected one of {list(obj_ids)}, got {obj_id}")
+    return list(obj_ids).index(int(obj_id))
 
 
 class Prediction(NamedTuple):

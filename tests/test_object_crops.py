@@ -1,0 +1,229 @@
+"""Training crops from meshes over photographs: kdfvote.data.object_crops, kdfvote.data.backgrounds,
+and ``kdfvote train --mesh`` end to end at a tiny size."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from conftest import DATA, require, require_data
+
+cv2 = require("cv2")
+
+from kdfvote.data.backgrounds import PhotoBackgrounds, random_background  # noqa: E402
+from kdfvote.data.mesh import Mesh  # noqa: E402
+from kdfvote.data.object_crops import ObjectCrops, canonical_rotation, cluster_vertices  # noqa: E402
+from kdfvote.geometry import project, random_rotation  # noqa: E402
+
+
+def box_mesh(sx: float, sy: float, sz: float, color=(0.8, 0.2, 0.2)) -> Mesh:
+    """A closed box (12 triangles) centred on the origin, in mm."""
+    v = np.array([[x, y, z] for x in (-sx, sx) for y in (-sy, sy) for z in (-sz, sz)]) / 2
+    f = np.array(
+        [[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
+         [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]]
+    )  # fmt: skip
+    return Mesh(v, f, np.tile(np.array(color, np.float32), (8, 1)))
+
+
+@pytest.fixture(scope="module")
+def two_boxes():
+    meshes = {3: box_mesh(60, 40, 30), 7: box_mesh(30, 30, 90, (0.2, 0.6, 0.9))}
+    corners = {i: m.vertices[:4] for i, m in meshes.items()}  # 4 keypoints each
+    return meshes, corners
+
+
+class TestObjectCrops:
+    def test_items(self, two_boxes):
+        meshes, kps = two_boxes
+        ds = ObjectCrops(meshes, kps, 6, size=64, distance=(400, 600), seed=3)
+        for i in range(6):
+            it = ds[i]
+            assert it["image"].shape == (64, 64, 3) and it["image"].dtype == np.uint8
+            assert it["obj_id"] == [3, 7][i % 2] and it["obj_index"] == i % 2
+            assert it["mask"].shape == it["seg"].shape == (64, 64)
+            assert it["mask"].any(), "the object is visible"
+            # the mask is exactly the object's class in the segmentation
+            assert np.array_equal(it["mask"], it["seg"] == it["obj_index"] + 1)
+            # keypoints project through the crop's camera
+            want = project(kps[it["obj_id"]], it["K"], it["R"], it["t"])
+            np.testing.assert_allclose(it["keypoints_2d"], want)
+            A = np.vstack([it["crop"], [0, 0, 1]])
+            np.testing.assert_allclose(it["K"], A @ ds.K)
+
+    def test_reproducible_and_distinct(self, two_boxes):
+        meshes, kps = two_boxes
+        a = ObjectCrops(meshes, kps, 4, size=48, distance=(400, 600), seed=1)
+        b = ObjectCrops(meshes, kps, 4, size=48, distance=(400, 600), seed=1)
+        c = ObjectCrops(meshes, kps, 4, size=48, distance=(400, 600), seed=2)
+        assert np.array_equal(a[2]["image"], b[2]["image"])
+        assert not np.array_equal(a[2]["image"], c[2]["image"])
+
+    def test_poses_come_from_the_stated_ranges(self, two_boxes):
+        meshes, kps = two_boxes
+        ds = ObjectCrops(meshes, kps, 40, size=32, distance=(700, 900), min_elevation_deg=30)
+        for i in range(40):
+            it = ds[i]
+            assert 700 <= it["t"][2] <= 900
+            # the optical axis (the camera's +z in the model frame) looks down at >= 30 deg
+            elev = np.degrees(np.arcsin(-it["R"][2, 2]))
+            assert elev >= 30 - 1e-6
+
+    def test_bad_arguments(self, two_boxes):
+        meshes, kps = two_boxes
+        with pytest.raises(ValueError, match="meshes"):
+            ObjectCrops({}, {}, 3)
+        with pytest.raises(ValueError, match="keypoints_3d: expected one"):
+            ObjectCrops(meshes, {3: kps[3]}, 3)
+        with pytest.raises(ValueError, match="distance"):
+            ObjectCrops(meshes, kps, 3, distance=(900, 100))
+        with pytest.raises(TypeError, match="n: expected an integer"):
+            ObjectCrops(meshes, kps, 3.0)
+        with pytest.raises(ValueError, match="backgrounds"):
+            ObjectCrops(meshes, kps, 3, backgrounds="/nonexistent/folder")
+        ds = ObjectCrops(meshes, kps, 3)
+        with pytest.raises(IndexError):
+            ds[3]
+
+
+def test_canonical_rotation_is_one_per_appearance():
+    """Two poses that look the same under a 180 deg symmetry map to one rotation."""
+    S = np.diag([-1.0, -1.0, 1.0])  # 180 deg about z
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        R = random_rotation(rng)
+        a, b = canonical_rotation(R, [S]), canonical_rotation(R @ S, [S])
+        np.testing.assert_allclose(a, b, atol=1e-12)
+        assert np.trace(a) >= np.trace(R) - 1e-12
+
+
+def test_cluster_vertices_keeps_the_shape():
+    rng = np.random.default_rng(0)
+    # a finely tessellated sphere
+    import trimesh
+
+    sphere = trimesh.creation.icosphere(subdivisions=5, radius=50.0)
+    m = Mesh(np.asarray(sphere.vertices), np.asarray(sphere.faces), None)
+    c = cluster_vertices(m, cells=24)
+    assert len(c.faces) < len(m.faces) / 4
+    r = np.linalg.norm(c.vertices, axis=1)
+    assert np.all(np.abs(r - 50) < 50 / 24 * 2)
+    assert c.faces.max() < len(c.vertices)
+    del rng
+
+
+class TestBackgrounds:
+    def test_photos(self, tmp_path):
+        rng = np.random.default_rng(0)
+        for k in range(3):
+            img = rng.integers(0, 255, (40 + 10 * k, 60, 3), dtype=np.uint8)
+            cv2.imwrite(str(tmp_path / f"p{k}.jpg"), img)
+        (tmp_path / "notes.txt").write_text("not an image")
+        photos = PhotoBackgrounds(tmp_path)
+        assert len(photos) == 3
+        out = photos.sample(rng, 32, 24)
+        assert out.shape == (24, 32, 3) and out.dtype == np.uint8
+        assert out.std() > 5  # a photograph's window, not a flat fill
+
+    def test_empty_or_missing_folder(self, tmp_path):
+        with pytest.raises(ValueError, match="holds no image"):
+            PhotoBackgrounds(tmp_path)
+        with pytest.raises(ValueError, match="is not a folder"):
+            PhotoBackgrounds(tmp_path / "nope")
+
+    def test_fallback_is_procedural(self):
+        rng = np.random.default_rng(1)
+        out = [random_background(rng, 16, 16, None) for _ in range(8)]
+        assert all(o.shape == (16, 16, 3) for o in out)
+
+    def test_shared_photographs_load(self):
+        folder = require_data("backgrounds")
+        photos = PhotoBackgrounds(folder)
+        assert len(photos) >= 100
+        rng = np.random.default_rng(0)
+        for _ in range(5):
+            assert photos.sample(rng, 64, 48).shape == (48, 64, 3)
+
+
+def test_lmo_meshes_in_crops():
+    """The eight LM-O meshes over the shared photographs: the same crops the shipped model was
+    trained on (at a small size here)."""
+    require("torch")
+    from kdfvote.training import TrainConfig
+    from kdfvote.training.mesh_source import mesh_source
+
+    models = require_data("lmo", "models")
+    meshes = sorted(str(p) for p in models.glob("obj_*.ply"))[:2]
+    cfg = TrainConfig(
+        dataset="mesh",
+        meshes=meshes,
+        dataset_size=4,
+        input_size=48,
+        backgrounds=str(DATA / "backgrounds"),
+        distance=[500.0, 1300.0],
+    ).validate()
+    ds = mesh_source(cfg)
+    assert ds.obj_ids == [1, 5]
+    it = ds[1]
+    assert it["obj_id"] == 5 and it["mask"].any()
+    info = json.loads((models / "models_info.json").read_text())
+    assert ds.meshes[5].diameter == pytest.approx(info["5"]["diameter"], rel=0.02)
+
+
+def test_train_mesh_end_to_end(tmp_path):
+    """`kdfvote train --mesh a.ply --mesh b.obj ...` trains one network for both, which then
+    predicts each object's fields."""
+    require("torch")
+    import trimesh
+
+    from kdfvote.cli import main
+    from kdfvote.model import load_model
+
+    a = trimesh.creation.box(extents=(0.06, 0.04, 0.03))  # metres: read as such
+    b = trimesh.creation.cylinder(radius=0.02, height=0.09)
+    a.export(tmp_path / "obj_000003.ply")
+    b.export(tmp_path / "obj_000007.obj")
+    bg = tmp_path / "bg"
+    bg.mkdir()
+    cv2.imwrite(str(bg / "room.png"), np.full((40, 50, 3), 90, np.uint8))
+    out = tmp_path / "run"
+    code = main(
+        [
+            "train", "--mesh", str(tmp_path / "obj_000003.ply"),
+            "--mesh", str(tmp_path / "obj_000007.obj"),
+            "--K", "572,573,160,120", "--size", "320x240", "--distance", "300,500",
+            "--backgrounds", str(bg), "--n", "8", "--input-size", "32", "--batch-size", "4",
+            "--steps", "2", "--workers", "0", "--out", str(out), "--no-progress",
+        ]
+    )  # fmt: skip
+    assert code == 0
+    net = load_model(out / "checkpoint.pt")
+    assert net.backbone_name == "efficientnet-lite0" and net.obj_ids == [3, 7]
+    assert net.checkpoint_meta["config"]["pretrained"] == "imagenet"
+    kp = np.asarray(net.checkpoint_meta["object"]["keypoints_3d"])
+    assert kp.shape == (2, 9, 3)
+    assert np.abs(kp[0]).max() == pytest.approx(np.linalg.norm([30, 20, 15]), rel=0.3)  # in mm
+    p = net.predict_fields(np.zeros((32, 32, 3), np.uint8), obj_id=7, bf16=False)
+    assert p.distances.shape == (1, 9, 32, 32)
+
+
+def test_train_mesh_rejects_bad_input(tmp_path, capsys):
+    require("torch")
+    from kdfvote.cli import main
+
+    (tmp_path / "x.stl").write_text("solid x")
+    (tmp_path / "a.ply").write_text("ply")
+    for argv, msg in [
+        (["--mesh", str(tmp_path / "missing.ply")], "meshes: no such file"),
+        (["--mesh", str(tmp_path / "x.stl")], "expected .ply or .obj"),
+        (["--mesh", str(tmp_path / "a.ply"), "--distance", "9,1"], "distance: expected min <= max"),
+        (["--mesh", str(tmp_path / "a.ply"), "--backgrounds", str(tmp_path / "no")], "backgrounds"),
+    ]:
+        code = main(["train", *argv, "--out", str(tmp_path / "run")])
+        assert code != 0
+        assert msg in capsys.readouterr().err
+    assert main(["train", "--mesh", str(tmp_path / "a.ply"), "--K", "1,2,3"]) != 0
+    assert "expected 4 floats" in capsys.readouterr().err
+    assert not (tmp_path / "run").exists()  # nothing written on a bad setting
