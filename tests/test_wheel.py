@@ -69,7 +69,7 @@ class TestWheel:
             "kdfvote/__init__.py",
             "kdfvote/_core.pyi",
             "kdfvote/py.typed",
-            "kdfvote/reference.py",
+            "kdfvote/voting/reference.py",
             "kdfvote/voting/__init__.py",
             "kdfvote/geometry/__init__.py",
             "kdfvote/pretrained/swab.pt",
