@@ -528,3 +528,61 @@ def test_scores_are_the_pose_confidence(tmp_path):
     good.estimate = out_of_range
     with pytest.raises(ValueError, match=r"pose.confidence: expected a number in \[0, 1\]"):
         evaluate({1: good}, ds, limit=1, progress=False)
+
+
+class TestIntegerArguments:
+    """Ids and counts given as floats, complex numbers, None or object arrays are refused, not
+    truncated (an obj_id of 1.7 was written as 1)."""
+
+    BAD = [1.7, 2.0, 1 + 0j, None, True, np.array([1], object)]
+
+    @pytest.mark.parametrize("bad", BAD)
+    def test_write_bop_csv_ids(self, tmp_path, bad):
+        row = {"scene_id": 1, "im_id": 2, "obj_id": 3, "R": np.eye(3), "t": np.zeros(3)}
+        for key in ("scene_id", "im_id", "obj_id"):
+            with pytest.raises(ValueError, match=rf"estimates\[0\]: {key}: expected an integer"):
+                write_bop_csv(tmp_path / "r.csv", [{**row, key: bad}])
+        assert not (tmp_path / "r.csv").exists()
+
+    def test_write_bop_csv_complex_pose(self, tmp_path):
+        row = {"scene_id": 1, "im_id": 2, "obj_id": 3, "R": np.eye(3) + 1j, "t": np.zeros(3)}
+        with pytest.raises(ValueError, match="R must be a real numeric array"):
+            write_bop_csv(tmp_path / "r.csv", [row])
+
+    @pytest.mark.parametrize(
+        "key, value", [("scene_id", 2.5), ("image_id", 3.0), ("category_id", None)]
+    )
+    def test_load_detections_ids(self, tmp_path, key, value):
+        det = {"scene_id": 2, "image_id": 3, "category_id": 1, "bbox": [1, 2, 3, 4], "score": 0.5}
+        path = tmp_path / "d.json"
+        path.write_text(json.dumps([{**det, key: value}]))
+        with pytest.raises(ValueError, match=f"entry 0: {key}: expected an integer"):
+            load_detections(path)
+
+    @pytest.mark.parametrize("key", ["score", "time"])
+    def test_load_detections_non_finite(self, tmp_path, key):
+        det = {"scene_id": 2, "image_id": 3, "category_id": 1, "bbox": [1, 2, 3, 4]}
+        path = tmp_path / "d.json"
+        path.write_text(json.dumps([{**det, key: float("nan")}]))
+        with pytest.raises(ValueError, match=f"entry 0: {key} must be a finite number"):
+            load_detections(path)
+
+    @pytest.mark.parametrize(
+        "kw, name",
+        [
+            ({"limit": 2.0}, "limit"),
+            ({"num_workers": 1.5}, "num_workers"),
+            ({"batch_frames": None}, "batch_frames"),
+            ({"rank": 0.0}, "rank"),
+            ({"world_size": 1 + 0j}, "world_size"),
+            ({"seed": np.array([0], object)}, "seed"),
+            ({"obj_ids": [1.7]}, "obj_ids"),
+        ],
+    )
+    def test_evaluate_settings(self, kw, name):
+        with pytest.raises(TypeError, match=name):
+            evaluate({1: _Failing()}, [], progress=False, **kw)
+
+    def test_report_objects(self):
+        with pytest.raises(TypeError, match="objects"):
+            build_report([{"obj_id": 1, "add_s": True}], objects=[1.5])

@@ -101,3 +101,15 @@ def test_trained_uses_the_networks_vote_settings(tmp_path):
     assert st["threshold"] == tuned["threshold"] and st["max_distance"] == tuned["max_distance"]
     assert st["distance_refine"] == "log" and st["weighted"] is True
     assert r["at_px"]["5"]["distance"]["mask"] == 1.0  # the shipped model on an easy scene
+
+
+@pytest.mark.parametrize("bad", [32.0, 32.5, None, 1 + 0j, True])
+def test_integer_arguments_are_integers(bad):
+    rng = np.random.default_rng(0)
+    with pytest.raises(TypeError, match="height"):
+        noisy_fields(np.zeros((2, 2)), bad, 32, rng, sigma=0.1, outliers=0.0)
+    with pytest.raises(TypeError, match="width"):
+        noisy_fields(np.zeros((2, 2)), 32, bad, rng, sigma=0.1, outliers=0.0)
+    for field in ("n", "size", "n_voters", "n_triplets", "vote_seed"):
+        with pytest.raises(TypeError, match=field):
+            toy_table(ToySettings(**{field: bad}), progress=False)

@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from .._checks import _array, _check_int
 from .._io import atomic_write
 
 __all__ = [
@@ -44,9 +45,11 @@ def _num(x: Any) -> str:
 
 def _csv_line(est: Mapping[str, Any], i: int) -> str:
     try:
-        scene_id, im_id, obj_id = (int(est[k]) for k in ("scene_id", "im_id", "obj_id"))
-        R = np.asarray(est["R"], dtype=np.float64)
-        t = np.asarray(est["t"], dtype=np.float64)
+        scene_id, im_id, obj_id = (
+            _check_int(k, est[k], 0) for k in ("scene_id", "im_id", "obj_id")
+        )
+        R = _array(est["R"], "R")
+        t = _array(est["t"], "t")
         if R.size != 9 or t.size != 3:
             raise ValueError(f"R must have 9 values and t 3, got {R.size} and {t.size}")
         score = _num(est.get("score", 1.0))
@@ -77,7 +80,7 @@ def write_bop_csv(path: str | os.PathLike, estimates: Iterable[Mapping[str, Any]
     times: dict[tuple[int, int], float] = {}
     for i, est in enumerate(estimates):
         lines.append(_csv_line(est, i))
-        key = (int(est["scene_id"]), int(est["im_id"]))
+        key = (int(est["scene_id"]), int(est["im_id"]))  # checked integers (_csv_line)
         tm = float(est.get("time", -1.0))
         if key in times and abs(times[key] - tm) > 1e-3:
             raise ValueError(
@@ -164,6 +167,13 @@ def merge_bop_csv(paths: Sequence[str | os.PathLike], out: str | os.PathLike) ->
 
 
 # --------------------------------------------------------------------------------- detections
+def _finite(d: Mapping[str, Any], key: str, default: float) -> float:
+    v = d.get(key, default)
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        raise ValueError(f"{key} must be a finite number, got {v!r}")
+    return float(v)
+
+
 def load_detections(
     path: str | os.PathLike, *, best_only: bool = True
 ) -> dict[tuple[int, int, int], list[dict[str, Any]]]:
@@ -191,15 +201,15 @@ def load_detections(
     out: dict[tuple[int, int, int], list[dict[str, Any]]] = defaultdict(list)
     for i, d in enumerate(data):
         try:
-            key = (int(d["scene_id"]), int(d["image_id"]), int(d["category_id"]))
-            box = np.asarray(d["bbox"], dtype=np.float64).reshape(-1)
+            key = (
+                _check_int("scene_id", d["scene_id"], 0),
+                _check_int("image_id", d["image_id"], 0),
+                _check_int("category_id", d["category_id"], 0),
+            )
+            box = _array(d["bbox"], "bbox").reshape(-1)
             if box.size != 4 or not np.all(np.isfinite(box)) or box[2] < 0 or box[3] < 0:
                 raise ValueError(f"bbox must be 4 finite numbers [x, y, w, h], got {d['bbox']!r}")
-            det = {
-                "bbox": box,
-                "score": float(d.get("score", 1.0)),
-                "time": float(d.get("time", 0.0)),
-            }
+            det = {"bbox": box, "score": _finite(d, "score", 1.0), "time": _finite(d, "time", 0.0)}
         except (KeyError, TypeError, ValueError) as e:
             raise ValueError(f"detections: {path} entry {i}: {e}") from e
         out[key].append(det)

@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from .._checks import is_int
+from .._checks import _check_int, is_int
 from .._io import atomic_write
 
 __all__ = ["LMO_OBJECTS", "build_report", "to_markdown", "write_report"]
@@ -128,7 +128,7 @@ def build_report(
                 by_name = {v: k for k, v in names.items()}
                 keys.append(match[0] if match else (by_name.get(o), o))
             else:
-                oid = int(o)
+                oid = _check_int("objects[]", o, 0)
                 match = [k for k in groups if k[0] == oid]
                 keys.append(match[0] if match else (oid, names.get(oid, f"obj_{oid:06d}")))
 

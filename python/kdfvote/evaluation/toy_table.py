@@ -33,7 +33,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from .._checks import _check_int
+from .._checks import _check_int, _points
 from ..voting import defaults as vote_defaults
 
 if TYPE_CHECKING:
@@ -128,7 +128,9 @@ def noisy_fields(
         raise ValueError(f"sigma_rel: expected a finite number >= 0, got {sigma_rel!r}")
     if not 0 <= outliers < 1:
         raise ValueError(f"outliers: expected a fraction in [0, 1), got {outliers!r}")
-    kp = np.asarray(keypoints, dtype=np.float64).reshape(-1, 2)
+    height = _check_int("height", height, 1)
+    width = _check_int("width", width, 1)
+    kp = _points(keypoints, "keypoints", 2)
     ys, xs = np.mgrid[0:height, 0:width].astype(np.float64)
     dx = kp[:, 0, None, None] - xs[None]
     dy = kp[:, 1, None, None] - ys[None]
