@@ -153,7 +153,8 @@ def target_vote(examples: int):
 
 
 def target_core_twins(examples: int):
-    from kdfvote import _core, reference
+    from kdfvote import _core
+    from kdfvote.voting import reference
 
     names = ("points", "radii", "triplets", "hyps", "threshold", "num_threads")
 
@@ -185,7 +186,7 @@ def target_core_twins(examples: int):
 
 
 def target_direction(examples: int):
-    from kdfvote.direction import direction_vote
+    from kdfvote.voting.direction import direction_vote
 
     names = (
         "directions",

@@ -6,7 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from kdfvote.axial import (
+from kdfvote.geometry import project, random_rotation
+from kdfvote.geometry.axial import (
     axis_of,
     canonical_roll,
     is_collinear,
@@ -14,7 +15,6 @@ from kdfvote.axial import (
     onto_mask_axis,
     solve_axis_pose,
 )
-from kdfvote.geometry import project, random_rotation
 
 from conftest import require
 
@@ -177,8 +177,8 @@ class TestToyChain:
     def test_exact_fields(self):
         require("cv2")
         from kdfvote.data.toy import SwabDataset
-        from kdfvote.kdf import field
         from kdfvote.evaluation.metrics import proj
+        from kdfvote.kdf import field
         from kdfvote.pipeline import pose_from_fields
 
         ds = SwabDataset(3, seed=4242)
