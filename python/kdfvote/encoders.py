@@ -175,6 +175,18 @@ def _dwsep(cin: int, cout: int, depthwise: bool) -> nn.Sequential:
     )
 
 
+def _grid(y: torch.Tensor, image: torch.Tensor) -> torch.Tensor:
+    """(1, 2, h, w): the (x, y) of each of ``y``'s pixel centres in ``image``, in [-1, 1]."""
+    h, w = y.shape[-2:]
+    H, W = image.shape[-2:]
+    sx, sy = W / w, H / h
+    xs = (torch.arange(w, device=y.device, dtype=y.dtype) + 0.5) * sx - 0.5
+    ys = (torch.arange(h, device=y.device, dtype=y.dtype) + 0.5) * sy - 0.5
+    gx = (xs / (W - 1) * 2 - 1).view(1, 1, 1, w).expand(1, 1, h, w)
+    gy = (ys / (H - 1) * 2 - 1).view(1, 1, h, 1).expand(1, 1, h, w)
+    return torch.cat([gx, gy], dim=1)
+
+
 class LightDecoder(nn.Module):
     """A top-down feature pyramid: 1x1 laterals, 2x nearest upsampling and a sum at each stride
     from 16 to ``out_stride``, one 3x3 block after each sum (the network's 1x1 head follows).
@@ -184,6 +196,10 @@ class LightDecoder(nn.Module):
         width: channels of the pyramid.
         out_stride: 1, 2 or 4; stride 1 adds a full-resolution level from ``stem`` features.
         depthwise: depthwise-separable 3x3 blocks (else plain 3x3 convolutions).
+        coords: add each pixel's (x, y) in the input, scaled to [-1, 1], through a 1x1
+            convolution at every level (CoordConv, Liu et al. 2018): a distance field is
+            ``||p - k||`` of the pixel's own position p, which convolutions alone cannot see.
+            Zero-initialised, so a network trained without them loads and starts unchanged.
     """
 
     def __init__(
@@ -193,6 +209,7 @@ class LightDecoder(nn.Module):
         width: int = 64,
         out_stride: int = 4,
         depthwise: bool = True,
+        coords: bool = False,
     ) -> None:
         super().__init__()
         if out_stride not in (1, 2, 4):
@@ -203,6 +220,11 @@ class LightDecoder(nn.Module):
         self.top = nn.Conv2d(c[4], width, 1)
         self.lateral = nn.ModuleList(nn.Conv2d(c[3 - i], width, 1) for i in range(levels))
         self.smooth = nn.ModuleList(_dwsep(width, width, depthwise) for _ in range(levels))
+        self.coords = None
+        if coords:
+            self.coords = nn.ModuleList(nn.Conv2d(2, width, 1, bias=False) for _ in range(levels))
+            for conv in self.coords:
+                nn.init.zeros_(conv.weight)
         if self.out_stride == 1:
             self.full = nn.Sequential(
                 nn.Conv2d(3, width // 2, 3, padding=1, bias=False),
@@ -217,7 +239,10 @@ class LightDecoder(nn.Module):
         y = self.top(feats[4])
         for i, (lat, smooth) in enumerate(zip(self.lateral, self.smooth, strict=True)):
             y = F.interpolate(y, scale_factor=2.0, mode="nearest")
-            y = smooth(y + lat(feats[3 - i]))
+            y = y + lat(feats[3 - i])
+            if self.coords is not None:
+                y = y + self.coords[i](_grid(y, image))
+            y = smooth(y)
         if self.out_stride == 1:
             y = F.interpolate(y, scale_factor=2.0, mode="nearest")
             y = self.full_smooth(torch.cat([y, self.full(image)], dim=1))
