@@ -106,8 +106,10 @@ class TestMemory:
             ),
             # the low-level twin's copies of the triplets and its 3N hypotheses grow with N
             ("_core.hypotheses(P, R, T)", "triplets"),
+            # the scores of M hypotheses, and the copy of them, grow with M
+            ("_core.score(H, P, R, 0.4, num_threads=1)", "hyps"),
         ],
-        ids=["direction_vote", "core_hypotheses"],
+        ids=["direction_vote", "core_hypotheses", "core_score"],
     )
     def test_other_large_buffers_are_memory_errors(self, call, arg):
         out = _run(
@@ -119,9 +121,10 @@ class TestMemory:
             direction_vote(np.ones((1, 2, 16, 16), np.float32), mask)  # warm
             P = np.random.default_rng(0).uniform(0, 10, (100, 2)); R = np.ones(100)
             T = np.random.default_rng(0).integers(0, 100, (2**23, 3))  # 201 MB, before the limit
-            _core.hypotheses(P, R, T[:10])
+            H = np.zeros((2**24, 2))  # 268 MB
+            _core.hypotheses(P, R, T[:10]); _core.score(H[:10], P, R, 0.4)
             used = int(open("/proc/self/statm").read().split()[0]) * resource.getpagesize()
-            for extra in (100, 400):  # MB left: the first buffer fails, or a later one
+            for extra in (100, 350):  # MB left: the first buffer fails, or a later one
                 limit = used + extra * (1 << 20)
                 resource.setrlimit(resource.RLIMIT_AS, (limit, resource.RLIM_INFINITY))
                 try:

@@ -8,6 +8,7 @@
 //! agree the count is exact; elsewhere the f64 test decides. The voters and both layouts are
 //! built in `voters.rs`; the counts here.
 
+use crate::alloc::try_zeroed;
 use crate::error::VoteError;
 use crate::input::check_threshold;
 use crate::kernel::{self, KernelVoters};
@@ -129,14 +130,15 @@ impl Voters {
     }
 
     /// Exact scores of many hypotheses, in parallel on the current rayon pool: the f32 kernel with
-    /// loose and tight bounds, and the f64 test for the hypotheses where they disagree.
-    pub fn scores(&self, hyps: &[Point]) -> Vec<i64> {
-        let mut out = vec![0i64; hyps.len()];
+    /// loose and tight bounds, and the f64 test for the hypotheses where they disagree. The
+    /// caller's `hyps` size the output: an error naming them when it does not fit.
+    pub fn scores(&self, hyps: &[Point]) -> Result<Vec<i64>, VoteError> {
+        let mut out: Vec<i64> = try_zeroed(hyps.len(), "hyps")?;
         let Some(loose) = self.loose_layout() else {
             out.par_iter_mut()
                 .zip(hyps.par_iter())
                 .for_each(|(o, &h)| *o = self.count_inliers(h));
-            return out;
+            return Ok(out);
         };
         let tight = self.kernel_voters(-1.0);
         out.par_chunks_mut(HYPOTHESES_PER_TASK)
@@ -154,7 +156,7 @@ impl Voters {
                     };
                 }
             });
-        out
+        Ok(out)
     }
 }
 
@@ -204,7 +206,7 @@ pub fn score(
             got: format!("({},)", radii.len()),
         });
     }
-    Ok(Voters::new(points, radii, threshold).scores(hyps))
+    Voters::new(points, radii, threshold).scores(hyps)
 }
 
 #[cfg(test)]
@@ -284,7 +286,7 @@ mod tests {
                 .map(|&h| naive(h, &points, &radii, 0.4))
                 .collect();
             assert!(exact.iter().zip(&loose).all(|(&e, &l)| l as i64 >= e));
-            assert_eq!(v.scores(&hyps), exact);
+            assert_eq!(v.scores(&hyps).unwrap(), exact);
             assert!(exact.iter().any(|&c| c > 100));
             // The squared test is the definition up to f64 rounding at the threshold.
             let off = exact
