@@ -121,3 +121,11 @@ class TestDirectionArguments:
     def test_overflowing_integers(self, kw, name):
         with pytest.raises(ValueError, match=f"^{name}"):
             direction_vote(np.ones((1, 2, 8, 8), np.float32), np.ones((8, 8)), **kw)
+
+    @pytest.mark.parametrize("bad", [10.5, 10.0, True, None])
+    def test_field_size_must_be_integers(self, bad):
+        with pytest.raises(TypeError, match="^height: expected an integer"):
+            direction_field(np.array([[1.0, 2.0]]), bad, 8)
+        with pytest.raises(TypeError, match="^width: expected an integer"):
+            direction_field(np.array([[1.0, 2.0]]), 8, bad)
+        assert direction_field(np.array([[1.0, 2.0]]), np.int64(3), 4).shape == (1, 2, 3, 4)

@@ -22,6 +22,8 @@ __all__ = ["direction_field", "direction_vote"]
 def direction_field(keypoints: np.ndarray, height: int, width: int) -> np.ndarray:
     """(K, 2, H, W) float32 unit vectors from every pixel centre towards each keypoint (K, 2);
     (0, 0) at a pixel exactly on its keypoint."""
+    height = _check_int("height", height, 1)  # a float would silently add a row
+    width = _check_int("width", width, 1)
     kp = np.asarray(keypoints, dtype=np.float64).reshape(-1, 2)
     ys, xs = np.mgrid[0:height, 0:width].astype(np.float64)
     dx = kp[:, 0, None, None] - xs[None]
