@@ -34,7 +34,8 @@ fn points_from(
 }
 
 /// Three hypotheses per triplet: (P, 2) points, (P,) radii, (N, 3) triplets -> (3N, 2).
-/// Like `kdfvote.voting.reference.hypotheses`, any array-like of numbers is accepted.
+/// Like `kdfvote.voting.reference.hypotheses`: array-likes of integers or floats (triplets of
+/// integers), radii finite and >= 0; nothing is coerced (see `args.rs`).
 #[pyfunction]
 fn hypotheses<'py>(
     py: Python<'py>,
