@@ -236,3 +236,35 @@ def test_bf16_torch_fields_are_converted():
     pose = pose_from_fields(d, item["mask"], item["K"], ds.keypoints_3d, weighted=False)
     # bf16 holds distances to ~0.4 % (up to 1 px at 256 px): the pose is still close
     np.testing.assert_allclose(pose.t, item["t"], atol=5.0)
+
+
+class TestAxisPoseSilentResults:
+    """Magnitudes, pixels, one-pixel keypoints and non-rotations: a right pose or an error."""
+
+    R = random_rotation(np.random.default_rng(3))
+    t = np.array([5.0, -8.0, 300.0])
+
+    @pytest.mark.parametrize("scale", [1e-150, 1e-3, 1e3, 1e150])
+    def test_model_units_of_any_magnitude(self, scale):
+        uv = project(SWAB, K, self.R, self.t)
+        R0, t0 = solve_axis_pose(SWAB, uv, K)
+        Rs, ts = solve_axis_pose(SWAB * scale, uv, K)  # 1e150 gave a wrong, valid-looking pose
+        np.testing.assert_allclose(Rs, R0, atol=1e-9)
+        np.testing.assert_allclose(ts / scale, t0, rtol=1e-8, atol=1e-9)
+
+    def test_pixels_complex_and_one_pixel(self):
+        uv = project(SWAB, K, self.R, self.t)
+        with pytest.raises(ValueError, match="image_points must be pixel coordinates"):
+            solve_axis_pose(SWAB, uv * 1e150, K)
+        with pytest.raises(ValueError, match="K must hold pixel values"):
+            solve_axis_pose(SWAB, uv, np.diag([1e150, 1e150, 1.0]))
+        with pytest.raises(ValueError, match="image_points must be a real numeric array"):
+            solve_axis_pose(SWAB, uv + 0j, K)
+        with pytest.raises(ValueError, match="all fall on one pixel"):
+            solve_axis_pose(SWAB, np.full((4, 2), 100.0), K)  # was a plausible pose
+
+    def test_canonical_roll_needs_a_rotation(self):
+        with pytest.raises(ValueError, match="R must be a rotation matrix"):
+            canonical_roll(2 * self.R, self.t, SWAB)
+        with pytest.raises(ValueError, match="t: expected a finite"):
+            canonical_roll(self.R, [np.nan, 0, 1], SWAB)

@@ -21,7 +21,9 @@ from typing import Any
 
 import numpy as np
 
-from .._checks import _points3
+from .._checks import _array, _points3, _rank_ok
+from .pnp import _check_pixels
+from .rigid import check_rotations
 
 __all__ = [
     "axis_of",
@@ -162,10 +164,10 @@ def canonical_roll(R: Any, t: Any, keypoints_3d: Any) -> tuple[np.ndarray, np.nd
     Returns:
         (R, t) float64.
     """
-    Rm = np.asarray(R, dtype=np.float64)
-    tv = np.asarray(t, dtype=np.float64).reshape(-1)
-    if Rm.shape != (3, 3) or not np.all(np.isfinite(Rm)):
+    Rm = check_rotations(R, "R")  # a scaled R gave a plausible pose
+    if Rm.shape != (3, 3):
         raise ValueError(f"R: expected a finite (3, 3) rotation, got shape {Rm.shape}")
+    tv = _array(t, "t").reshape(-1)
     if tv.shape != (3,) or not np.all(np.isfinite(tv)):
         raise ValueError(f"t: expected a finite (3,) translation, got shape {tv.shape}")
     p0, u, _ = axis_of(keypoints_3d)
@@ -221,11 +223,16 @@ def solve_axis_pose(
     Returns:
         (R (3, 3), t (3,)) float64, model to camera.
 
+    The positions along the axis are solved at unit scale (the pose mapped back), so model units
+    of any magnitude give the same pose.
+
     Raises:
-        ValueError: bad shapes, non-collinear object points, fewer than 3 usable keypoints.
+        ValueError: bad shapes, non-collinear object points, fewer than 3 usable keypoints,
+            usable keypoints that all fall on one pixel (they fix no axis), pixels or ``K``
+            beyond ``MAX_PIXEL``, no finite pose.
     """
     obj = _points3(object_points, "object_points")
-    img = np.asarray(image_points, dtype=np.float64)
+    img = _array(image_points, "image_points")
     if img.shape != (len(obj), 2):
         raise ValueError(f"image_points: expected shape ({len(obj)}, 2), got {img.shape}")
     Km = np.asarray(K, dtype=np.float64)
@@ -250,14 +257,22 @@ def solve_axis_pose(
         raise ValueError(
             f"image_points: the axis pose needs 3 usable keypoints, got {int(usable.sum())}"
         )
-    obj_s, img_u, W = s[usable], img[usable], whiten[usable]
+    _check_pixels(img, Km, usable)
+    if not _rank_ok(img[usable], 1):
+        raise ValueError("image_points: the usable keypoints all fall on one pixel: no axis")
+    scale = float(np.abs(s).max())  # > 0: the points are distinct
+    obj_s, img_u, W = s[usable] / scale, img[usable], whiten[usable]
     Kinv = np.linalg.inv(Km)
     rays = (Kinv @ np.hstack([img_u, np.ones((len(img_u), 1))]).T).T
     c, a = _line_from_rays(rays, obj_s, np.ones(len(obj_s)))
     if refine:
         c, a = _refine_axis(c, a, obj_s, img_u, Km, W)
     R = _rotation_for(u, _reference_direction(u), a, _frame(a, c))
-    return R, c - R @ p0
+    with np.errstate(over="ignore", invalid="ignore"):
+        t = scale * c - R @ p0
+    if not (np.all(np.isfinite(R)) and np.all(np.isfinite(t))):
+        raise ValueError("object_points, image_points, K: no finite axis pose fits them")
+    return R, t
 
 
 def _project_line(c, a, s, K) -> np.ndarray:
