@@ -665,3 +665,12 @@ class TestPnPArguments:
         bad[3] = [[1.0, 1.0], [1.0, 1.0]]
         with pytest.raises(ValueError, match=r"weights\[3\]"):
             solve_pnp(obj, img, K, weights=bad * scale)
+
+
+def test_stereo_principal_point_must_be_real():
+    uv_l, uv_r = np.array([[10.0, 1.0]]), np.array([[5.0, 1.0]])
+    for cx in (1j, None, "a"):
+        with pytest.raises(ValueError, match="cx and cy must be finite real numbers"):
+            triangulate_stereo(uv_l, uv_r, 500, 500, cx, 0, 0.1)
+    with pytest.raises(ValueError, match="uv_left must be a real numeric array"):
+        triangulate_stereo(uv_l + 0j, uv_r, 500, 500, 0, 0, 0.1)

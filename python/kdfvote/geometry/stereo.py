@@ -39,7 +39,10 @@ def triangulate_stereo(uv_left, uv_right, fx, fy, cx, cy, baseline) -> np.ndarra
             f"uv_left and uv_right must have the same shape, got {left.shape} and {right.shape}"
         )
     fx_, fy_, b = _positive(fx, "fx"), _positive(fy, "fy"), _positive(baseline, "baseline")
-    cx_, cy_ = float(cx), float(cy)
+    try:
+        cx_, cy_ = float(cx), float(cy)  # a complex cx is a TypeError here, not truncated
+    except (TypeError, ValueError):
+        raise ValueError(f"cx and cy must be finite real numbers, got {cx!r}, {cy!r}") from None
     if not (np.isfinite(cx_) and np.isfinite(cy_)):
         raise ValueError(f"cx and cy must be finite, got {cx!r}, {cy!r}")
     d = left[:, 0] - right[:, 0]
