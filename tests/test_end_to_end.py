@@ -12,8 +12,8 @@ from conftest import require
 require("cv2")
 require("trimesh")
 
-from kdfvote.evaluation import metrics  # noqa: E402
 from kdfvote.cli.demo_synthetic import make_scene, run_demo  # noqa: E402
+from kdfvote.evaluation import metrics  # noqa: E402
 from kdfvote.pipeline import PoseEstimator, pose_from_fields  # noqa: E402
 
 
