@@ -192,6 +192,48 @@ class TestWeightsOnly:
         assert small8.stat().st_size <= out.stat().st_size
 
 
+class TestSlimWeights:
+    """A shipped model's numbers once: the .pt keeps its metadata and reads the tensors its ONNX
+    export holds from the .onnx beside it (the swab model's .pt: 19 MB -> 29 kB)."""
+
+    def test_the_same_weights_from_a_fraction_of_the_file(self, ckpt, tmp_path):
+        from kdfvote.model import load_model
+        from kdfvote.weights import slim_weights
+
+        pt = export_weights(ckpt, tmp_path / "m.pt", int8=True)
+        full = load_model(pt).state_dict()
+        size = pt.stat().st_size
+        slim_weights(pt, export_onnx(pt, tmp_path / "m.onnx"))
+        assert pt.stat().st_size < 0.02 * size
+        slim = load_model(pt).state_dict()
+        assert slim.keys() == full.keys()
+        assert all(torch.equal(slim[k], full[k]) for k in full)
+        slim_weights(pt, tmp_path / "m.onnx")  # again: nothing changes
+        assert all(torch.equal(load_model(pt).state_dict()[k], full[k]) for k in full)
+
+    def test_its_onnx_file_must_be_there_and_unchanged(self, ckpt, tmp_path):
+        import onnx
+        from onnx import numpy_helper
+
+        from kdfvote.model import load_model
+        from kdfvote.weights import slim_weights
+
+        pt = export_weights(ckpt, tmp_path / "m.pt", int8=True)
+        onnx_path = export_onnx(pt, tmp_path / "m.onnx")
+        slim_weights(pt, onnx_path)
+        proto = onnx.load(onnx_path)
+        init = next(t for t in proto.graph.initializer if t.name.endswith("__int8"))
+        a = numpy_helper.to_array(init).copy()
+        a.flat[0] = -a.flat[0] if a.flat[0] else 1  # one weight changed
+        init.CopyFrom(numpy_helper.from_array(a, init.name))
+        onnx.save(proto, onnx_path)
+        with pytest.raises(ValueError, match="corrupted"):
+            load_model(pt)
+        onnx_path.unlink()
+        with pytest.raises(ValueError, match="m.onnx beside it"):
+            load_model(pt)
+
+
 class TestCli:
     def test_export_both(self, ckpt, tmp_path, capsys):
         argv = [
