@@ -30,14 +30,16 @@ if TYPE_CHECKING:  # torch loads only where a weights file is read or written
 
 __all__ = [
     "PRETRAINED",
+    "PRETRAINED_OBJECTS",
     "is_weights",
     "pretrained_path",
     "save_weights",
+    "slim_weights",
     "unpack_weights",
 ]
 
 FORMAT = "kdfvote-weights"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: a shipped model's large tensors may live in its ONNX file (slim_weights)
 
 #: Tensors with more elements than this are stored as per-channel int8 (the rest float16).
 INT8_MIN_ELEMENTS = 1_000_000
@@ -48,7 +50,15 @@ INT8_MIN_ELEMENTS = 1_000_000
 #: here.
 PRETRAINED = {
     "swab": "the swab stick of the toy set (kdfvote.data.toy), distance fields, 256 x 256 scenes",
+    "lmo": "the eight LM-O objects (BOP ids 1 5 6 8 9 10 11 12) in one EfficientNet-Lite0 "
+    "network, 128 x 128 crops around a box (PoseEstimator(obj_id=...)), trained on renders of "
+    "their meshes over real photographs only",
 }
+
+#: The objects of each shipped model of several objects (its ``model_args["obj_ids"]``, here
+#: so that a caller can list them without loading the network; tests/test_pretrained.py checks
+#: they agree). ``PoseEstimator.pretrained(name, obj_id=...)`` poses one of them.
+PRETRAINED_OBJECTS = {"lmo": (1, 5, 6, 8, 9, 10, 11, 12)}
 
 #: ``pretrained_path(name, kind)``: the file suffix of each kind.
 PRETRAINED_KINDS = {"torch": ".pt", "onnx": ".onnx"}
@@ -147,12 +157,80 @@ def unpack_weights(obj: Any, path: str) -> tuple[dict[str, Any], dict[str, Any],
         )
     import torch
 
-    if _digest(obj["tensors"]) != obj.get("sha256"):
+    tensors = _with_onnx_tensors(obj, path) if obj.get("onnx_tensors") else obj["tensors"]
+    if _digest(tensors) != obj.get("sha256"):
         raise ValueError(f"path: {path} is corrupted (its tensors do not match their digest)")
-    state = _unpack(obj["tensors"])
+    state = _unpack(tensors)
     if not all(torch.isfinite(v).all() for v in state.values() if v.is_floating_point()):
         raise ValueError(f"path: {path} holds non-finite weights")
     return obj["model_args"], dict(obj["meta"]), state
+
+
+def _from_onnx(found: dict[str, np.ndarray], base: str) -> Any:
+    """The packed form of the state-dict tensor the ONNX file holds as ``base`` (its
+    ``__int8`` / ``__scale`` or ``__f16`` parts, :func:`kdfvote.export.compact_initializers`),
+    or None."""
+    import torch
+
+    if f"{base}__int8" in found and f"{base}__scale" in found:
+        q = torch.from_numpy(found[f"{base}__int8"].copy())
+        return q, torch.from_numpy(found[f"{base}__scale"].reshape(-1).copy())
+    for name in (f"{base}__f16", base):
+        if name in found:  # a float16 number, whether the file stores it so or as float32
+            return torch.from_numpy(found[name].copy()).to(torch.float16)
+    return None
+
+
+def _with_onnx_tensors(obj: dict[str, Any], path: str) -> dict[str, Any]:
+    """A slim weights file's tensors: its own, and those it keeps in the ONNX file beside it."""
+    from ._onnx_file import read_initializers
+
+    ref = obj["onnx_tensors"]
+    onnx_path = os.path.join(os.path.dirname(os.fspath(path)), ref["file"])
+    if not os.path.isfile(onnx_path):
+        raise ValueError(f"path: {path} keeps its tensors in {ref['file']} beside it; not found")
+    found = read_initializers(onnx_path)
+    tensors = dict(obj["tensors"])
+    for key, base in ref["names"].items():
+        packed = _from_onnx(found, base)
+        if packed is None:
+            raise ValueError(f"path: {path}: {ref['file']} has no tensor {base!r}")
+        tensors[key] = packed
+    return tensors
+
+
+def slim_weights(path: str | os.PathLike, onnx_path: str | os.PathLike) -> str:
+    """Rewrite the weights file ``path`` so that every tensor its ONNX export ``onnx_path`` (in
+    the same folder) holds with the same numbers is read from there instead: a shipped model's
+    numbers stored once (the swab model's ``.pt``: 19 MB -> a few kB). Each tensor moved is
+    checked bit for bit first, and the file's digest covers the whole set, so loading it gives
+    exactly the weights it had. Returns ``path``."""
+    import torch
+
+    from ._onnx_file import read_initializers
+
+    path, onnx_path = os.fspath(path), os.fspath(onnx_path)
+    if os.path.dirname(os.path.abspath(path)) != os.path.dirname(os.path.abspath(onnx_path)):
+        raise ValueError("onnx_path: expected a file beside the weights file")
+    obj = torch.load(path, map_location="cpu", weights_only=True)
+    tensors = _with_onnx_tensors(obj, path) if obj.get("onnx_tensors") else obj["tensors"]
+    found = read_initializers(onnx_path)
+    kept, names = {}, {}
+    for key, packed in tensors.items():
+        moved = _from_onnx(found, f"model.{key}")
+        same = moved is not None and _digest({key: moved}) == _digest({key: packed})
+        if same:
+            names[key] = f"model.{key}"
+        else:
+            kept[key] = packed
+    slim = {k: v for k, v in obj.items() if k not in ("tensors", "onnx_tensors")}
+    slim.update(format_version=FORMAT_VERSION, tensors=kept)
+    slim["onnx_tensors"] = {"file": os.path.basename(onnx_path), "names": names}
+    if _digest(_with_onnx_tensors(slim, path)) != obj["sha256"]:
+        raise ValueError(f"path: {path}: the slim file would not give the same weights")
+    buf = io.BytesIO()
+    torch.save(slim, buf)
+    return str(atomic_write(path, buf.getvalue()))
 
 
 def is_weights(obj: Any) -> bool:
