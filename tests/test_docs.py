@@ -192,7 +192,7 @@ def run_block(block: Block, namespace: dict) -> None:
 
 def _needs_data(blocks: list[Block]) -> list[str]:
     text = "".join(b.source for b in blocks if b.lang in ("python", "bash"))
-    return [name for name in ("lmo", "tod") if f"data/{name}" in text]
+    return [name for name in ("lmo", "tod", "backgrounds") if f"data/{name}" in text]
 
 
 def _prepare(blocks: list[Block], tmp_path: Path, monkeypatch) -> None:

@@ -216,3 +216,25 @@ class TestSeveralObjectsDownstream:
             np.testing.assert_allclose(got.mask, want.mask, atol=1e-4)
         with pytest.raises(ValueError, match="obj_id"):
             onnx.predict_fields(img)
+
+
+def test_shipped_lmo_model():
+    """pretrained/lmo: one network for the eight LM-O objects, its ids as the registry lists
+    them, an estimator per object, the same fields from the torch weights and the ONNX file."""
+    from kdfvote.pipeline import PoseEstimator
+    from kdfvote.weights import PRETRAINED_OBJECTS, pretrained_path
+
+    net = load_model(pretrained_path("lmo"))
+    assert net.backbone_name == "efficientnet-lite0"
+    assert tuple(net.obj_ids) == PRETRAINED_OBJECTS["lmo"] == (1, 5, 6, 8, 9, 10, 11, 12)
+    assert np.asarray(net.checkpoint_meta["object"]["keypoints_3d"]).shape == (8, 9, 3)
+    est = PoseEstimator.pretrained("lmo", obj_id=9, runtime="torch")
+    assert est.input_size == (128, 128) and est.solver == "pnp"
+    with pytest.raises(ValueError, match="obj_id"):
+        PoseEstimator.pretrained("lmo", runtime="torch")
+    require("onnxruntime")
+    onnx = PoseEstimator.pretrained("lmo", obj_id=9, runtime="onnxruntime")
+    img = np.random.default_rng(0).integers(0, 255, (128, 128, 3), dtype=np.uint8)
+    a = est.model.predict_fields(img, obj_id=9, bf16=False)
+    b = onnx.model.predict_fields(img, obj_id=9)
+    np.testing.assert_allclose(a.t, b.t, atol=1e-4)

@@ -38,9 +38,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--pretrained",
         action="append",
         default=[],
-        metavar="NAME=OBJ_ID",
-        help="a model shipped with the package (kdfvote.weights.PRETRAINED) for object OBJ_ID "
-        "(repeat for several objects); runs through onnxruntime without torch",
+        metavar="NAME[=OBJ_ID]",
+        help="a model shipped with the package (kdfvote.weights.PRETRAINED): NAME=OBJ_ID poses "
+        "object OBJ_ID with a one-object model (repeat for several); a model of several "
+        "objects (lmo) poses each of them, or NAME=OBJ_ID one; runs through onnxruntime "
+        "without torch",
     )
     p.add_argument("--bop", required=True, help="BOP dataset root (with models/ and the split)")
     p.add_argument("--split", default="test")
@@ -136,14 +138,11 @@ def _models(args: argparse.Namespace, device: str) -> tuple[dict, dict]:
     from ..pipeline import PoseEstimator
 
     for spec in args.pretrained:
-        name, sep, obj = spec.partition("=")
-        if not sep or not obj.strip().isdigit():
-            raise UsageError(f"--pretrained: expected NAME=OBJ_ID (e.g. swab=1), got {spec!r}")
-        est = PoseEstimator.pretrained(name, device=device)
-        if args.fields == "model":
-            estimators[int(obj)] = est
-        else:
-            kp3d[int(obj)] = est.keypoints_3d
+        for obj, est in _pretrained(spec, device).items():
+            if args.fields == "model":
+                estimators[obj] = est
+            else:
+                kp3d[obj] = est.keypoints_3d
     for spec in args.checkpoints:
         path = spec.split("=", 1)[-1]
         onnx = path.endswith(".onnx")  # an exported model, run by onnxruntime
@@ -162,6 +161,31 @@ def _models(args: argparse.Namespace, device: str) -> tuple[dict, dict]:
         elif (meta.get("object") or {}).get("keypoints_3d") is not None:
             kp3d[obj] = np.asarray(meta["object"]["keypoints_3d"], dtype=np.float64)
     return estimators, kp3d
+
+
+def _pretrained(spec: str, device: str) -> dict[int, Any]:
+    """``--pretrained NAME=OBJ_ID`` (a one-object model posing that id) or ``--pretrained NAME``
+    (a model of several objects, such as lmo: each of its objects, ``NAME=OBJ_ID`` one of them):
+    the estimators by object id."""
+    from ..pipeline import PoseEstimator
+
+    name, sep, obj = spec.partition("=")
+    if sep and not obj.strip().isdigit():
+        raise UsageError(f"--pretrained: expected NAME or NAME=OBJ_ID (e.g. swab=1), got {spec!r}")
+    from ..weights import PRETRAINED, PRETRAINED_OBJECTS
+
+    if name not in PRETRAINED:
+        raise UsageError(f"--pretrained: expected one of {sorted(PRETRAINED)}, got {name!r}")
+    several = list(PRETRAINED_OBJECTS.get(name, ()))
+    if not several:
+        if not sep:
+            raise UsageError(f"--pretrained: {name} poses one object; say its id: {name}=OBJ_ID")
+        return {int(obj): PoseEstimator.pretrained(name, device=device)}
+    if sep and int(obj) not in several:
+        raise UsageError(f"--pretrained: {name} poses objects {several}, not {obj}")
+    ids = [int(obj)] if sep else several
+    first = PoseEstimator.pretrained(name, device=device, obj_id=ids[0])
+    return {i: first.for_object(i) for i in ids}
 
 
 def _object_ids(args: argparse.Namespace, estimators: dict, kp3d: dict) -> list[int] | None:

@@ -85,8 +85,12 @@ def _optional_float(text: str) -> float | str:
 # rejects abbreviations of its options, spell --n and --r as --dataset-size and --kdf-r. A function:
 # the choices come from kdfvote.model, which imports torch (only when the command runs).
 def _options(fields: Iterable[str], backbones: Iterable[str]) -> list[tuple[Any, str, dict]]:
+    return [*_data_options(), *_model_options(fields, backbones), *_run_options()]
+
+
+def _mesh_options() -> list[tuple[Any, str, dict]]:
+    """``--mesh`` and the camera and renders it is trained for (dataset mesh)."""
     return [
-        ("--dataset", "dataset", {"choices": ["toy", "bop", "mesh"], "help": "training data"}),
         (
             "--mesh",
             "meshes",
@@ -118,11 +122,13 @@ def _options(fields: Iterable[str], backbones: Iterable[str]) -> list[tuple[Any,
             "backgrounds",
             {"help": "folder of photographs to render over (dataset mesh; none: procedural)"},
         ),
-        (
-            "--decoder",
-            "decoder",
-            {"type": _json_dict, "help": 'efficientnet-lite0 decoder, e.g. {"out_stride": 2}'},
-        ),
+    ]
+
+
+def _data_options() -> list[tuple[Any, str, dict]]:
+    return [
+        ("--dataset", "dataset", {"choices": ["toy", "bop", "mesh"], "help": "training data"}),
+        *_mesh_options(),
         (
             ("--n", "--dataset-size"),
             "dataset_size",
@@ -137,6 +143,11 @@ def _options(fields: Iterable[str], backbones: Iterable[str]) -> list[tuple[Any,
         ),
         ("--out", "out_dir", {"help": "output folder"}),
         ("--scene-size", "scene_size", {"type": int, "help": "dataset toy: rendered scene side"}),
+    ]
+
+
+def _model_options(fields: Iterable[str], backbones: Iterable[str]) -> list[tuple[Any, str, dict]]:
+    return [
         (
             "--field",
             "field",
@@ -152,6 +163,11 @@ def _options(fields: Iterable[str], backbones: Iterable[str]) -> list[tuple[Any,
         ),
         ("--backbone", "backbone", {"choices": list(backbones)}),
         (
+            "--decoder",
+            "decoder",
+            {"type": _json_dict, "help": 'efficientnet-lite0 decoder, e.g. {"out_stride": 2}'},
+        ),
+        (
             "--pretrained",
             "pretrained",
             {"help": "imagenet (efficientnet-lite0), a local ResNet state dict or a checkpoint"},
@@ -162,6 +178,11 @@ def _options(fields: Iterable[str], backbones: Iterable[str]) -> list[tuple[Any,
             "r",
             {"type": float, "help": "r of t = log(D/r); default sqrt(input size)"},
         ),
+    ]
+
+
+def _run_options() -> list[tuple[Any, str, dict]]:
+    return [
         ("--epochs", "epochs", {"type": int}),
         ("--steps", "max_steps", {"type": int, "help": "total steps (overrides --epochs)"}),
         ("--batch-size", "batch_size", {"type": int}),
