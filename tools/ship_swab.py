@@ -26,8 +26,8 @@ import numpy as np
 
 
 def val_accuracy(est, n: int) -> dict:
-    from kdfvote.data.toy import SwabDataset
     from kdfvote.cli.demo_swab import scene_errors
+    from kdfvote.data.toy import SwabDataset
 
     ds = SwabDataset.split("val", n)
     worst, proj = [], []

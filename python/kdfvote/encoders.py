@@ -46,7 +46,13 @@ LITE0_STAGES = (
     (4, 5, 2, 6, 112, 192),
     (1, 3, 1, 6, 192, 320),
 )
-_BN = {"momentum": 0.01, "eps": 1e-3}  # TensorFlow's 0.99 decay and epsilon
+
+
+def _bn(channels: int) -> nn.BatchNorm2d:
+    """BatchNorm with TensorFlow's 0.99 decay and epsilon, as the weights were trained."""
+    return nn.BatchNorm2d(channels, momentum=0.01, eps=1e-3)
+
+
 #: The keys of the ImageNet classifier, which the encoder leaves out.
 CLASSIFIER_PREFIXES = ("_conv_head.", "_bn1.", "_fc.")
 
@@ -80,11 +86,11 @@ class _MBConv(nn.Module):
         mid = cin * expand
         if expand != 1:
             self._expand_conv = _SameConv(cin, mid, 1)
-            self._bn0 = nn.BatchNorm2d(mid, **_BN)
+            self._bn0 = _bn(mid)
         self._depthwise_conv = _SameConv(mid, mid, kernel, stride, groups=mid)
-        self._bn1 = nn.BatchNorm2d(mid, **_BN)
+        self._bn1 = _bn(mid)
         self._project_conv = _SameConv(mid, cout, 1)
-        self._bn2 = nn.BatchNorm2d(cout, **_BN)
+        self._bn2 = _bn(cout)
         self.expand = expand != 1
         self.skip = stride == 1 and cin == cout
 
@@ -109,7 +115,7 @@ class EfficientNetLite0(nn.Module):
     def __init__(self) -> None:
         super().__init__()
         self._conv_stem = _SameConv(3, 32, 3, 2)
-        self._bn0 = nn.BatchNorm2d(32, **_BN)
+        self._bn0 = _bn(32)
         blocks: list[nn.Module] = []
         for repeats, kernel, stride, expand, cin, cout in LITE0_STAGES:
             for r in range(repeats):
@@ -222,9 +228,10 @@ class LightDecoder(nn.Module):
         self.smooth = nn.ModuleList(_dwsep(width, width, depthwise) for _ in range(levels))
         self.coords = None
         if coords:
-            self.coords = nn.ModuleList(nn.Conv2d(2, width, 1, bias=False) for _ in range(levels))
-            for conv in self.coords:
+            convs = [nn.Conv2d(2, width, 1, bias=False) for _ in range(levels)]
+            for conv in convs:
                 nn.init.zeros_(conv.weight)
+            self.coords = nn.ModuleList(convs)
         if self.out_stride == 1:
             self.full = nn.Sequential(
                 nn.Conv2d(3, width // 2, 3, padding=1, bias=False),

@@ -77,7 +77,7 @@ RESNETS = ("resnet18", "resnet34", "resnet50", "resnet101", "resnet152")
 LITE0 = "efficientnet-lite0"
 BACKBONES = (*RESNETS, LITE0)
 #: The light decoder's settings (``KDFNet(decoder=...)``, efficientnet-lite0 only).
-DEFAULT_DECODER = {"out_stride": 4, "width": 64, "depthwise": True, "coords": False}
+DEFAULT_DECODER: dict[str, Any] = {"out_stride": 4, "width": 64, "depthwise": True, "coords": False}
 
 #: What the network regresses per keypoint: KDFNet's distance (1 channel, t = log(D / r)) or
 #: PVNet's unit direction towards the keypoint (2 channels, x and y), the paper's baseline.
@@ -143,6 +143,15 @@ class KDFNet(nn.Module):
 
     mean: torch.Tensor  # buffers (registered in __init__)
     std: torch.Tensor
+    # the modules of one backbone or the other (_init_lite / _init_resnet)
+    encoder: Any
+    decoder: Any
+    stem: nn.Module
+    up16: _Up
+    up8: _Up
+    up4: _Up
+    up2: _Up
+    up1: _Up
 
     def __init__(
         self,

@@ -151,7 +151,7 @@ class KDFTrainingSet(Dataset):
         else:
             target = _kdf.encode(_kdf.field(kp, h, w), self.r)
         mask = np.asarray(item["mask"]) != 0
-        out = {
+        out: dict[str, Any] = {
             "image": torch.from_numpy(np.ascontiguousarray(image.transpose(2, 0, 1))).float() / 255,
             "kdf": torch.from_numpy(target),
             "mask": torch.from_numpy(mask.astype(np.float32)),
