@@ -9,6 +9,8 @@ from __future__ import annotations
 
 from typing import Any, NamedTuple
 
+from ._checks import is_int
+
 __all__ = ["Prediction", "object_index"]
 
 
@@ -22,8 +24,6 @@ def object_index(obj_ids: list[int], obj_id: Any) -> int:
         TypeError: ``obj_id`` is not an integer.
         ValueError: ``obj_id`` missing for a network of several objects, or not one of its ids.
     """
-    import numpy as np
-
     if obj_id is None:
         if len(obj_ids) > 1:
             raise ValueError(
@@ -31,7 +31,7 @@ def object_index(obj_ids: list[int], obj_id: Any) -> int:
                 "say which (obj_id=...)"
             )
         return 0
-    if isinstance(obj_id, bool) or not isinstance(obj_id, (int, np.integer)):
+    if not is_int(obj_id):
         raise TypeError(f"obj_id: expected an int, got {type(obj_id).__name__}")
     if len(obj_ids) == 1:
         return 0
