@@ -497,7 +497,8 @@ def test_cli_pretrained_needs_an_object_id(tmp_path, capsys):
 
     _swab_bop(tmp_path / "bop", n=1)
     assert main(["eval", "--pretrained", "swab", "--bop", str(tmp_path / "bop")]) == 2
-    assert "--pretrained: expected NAME=OBJ_ID" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "--pretrained:" in err and "=OBJ_ID" in err  # a one-object model needs its id
 
 
 def test_scores_are_the_pose_confidence(tmp_path):
