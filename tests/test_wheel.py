@@ -121,47 +121,50 @@ class TestWheel:
         assert out.stdout.startswith("ok")
 
 
-def _disk_mb(folder: Path) -> float:
-    """What ``du -s`` counts: the blocks of every file under ``folder``, in MB."""
+def _disk_mib(folder: Path) -> float:
+    """What ``du -sh`` shows: the blocks of every file under ``folder``, in MiB."""
     total = 0
     for root, _, files in os.walk(folder):
         for name in files:
             st = os.lstat(os.path.join(root, name))
             total += st.st_blocks * 512
-    return total / 1e6
+    return total / 2**20
+
+
+@pytest.fixture(scope="module")
+def onnx_venv(wheel, tmp_path_factory):
+    """A fresh venv with the wheel and its [onnx] extra from PyPI: no torch."""
+    env_dir = tmp_path_factory.mktemp("onnx-venv") / "venv"
+    venv.create(env_dir, with_pip=True)
+    env = {**os.environ, "PATH": f"{env_dir / 'bin'}{os.pathsep}{os.environ.get('PATH', '')}"}
+    env.pop("PYTHONPATH", None)
+    res = subprocess.run(
+        [str(env_dir / "bin" / "python"), "-m", "pip", "install", "-q", f"{wheel}[onnx]"],
+        env=env,
+        timeout=1800,  # onnxruntime and OpenCV from PyPI (the pip cache makes it quick)
+        capture_output=True,
+        text=True,
+    )
+    assert res.returncode == 0, res.stderr[-3000:]
+    return env_dir, env
+
+
+def _run_in(onnx_venv, *argv, cwd):
+    env_dir, env = onnx_venv
+    return subprocess.run(
+        [str(env_dir / "bin" / argv[0]), *argv[1:]],
+        cwd=cwd,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
 
 
 class TestInferenceWithoutTorch:
     """Issue 20: ``pip install 'kdfvote[onnx]'`` (NumPy, onnxruntime, OpenCV; no torch) runs
     ``kdfvote demo`` and ``kdfvote predict`` with the shipped model's ONNX file, in a venv of at
-    most 400 MB. The same wheel as :class:`TestWheel` (one build)."""
-
-    @pytest.fixture(scope="class")
-    def onnx_venv(self, wheel, tmp_path_factory):
-        env_dir = tmp_path_factory.mktemp("onnx-venv") / "venv"
-        venv.create(env_dir, with_pip=True)
-        env = {**os.environ, "PATH": f"{env_dir / 'bin'}{os.pathsep}{os.environ.get('PATH', '')}"}
-        env.pop("PYTHONPATH", None)
-        res = subprocess.run(
-            [str(env_dir / "bin" / "python"), "-m", "pip", "install", "-q", f"{wheel}[onnx]"],
-            env=env,
-            timeout=1800,  # onnxruntime and OpenCV from PyPI (the pip cache makes it quick)
-            capture_output=True,
-            text=True,
-        )
-        assert res.returncode == 0, res.stderr[-3000:]
-        return env_dir, env
-
-    def _run(self, onnx_venv, *argv, cwd):
-        env_dir, env = onnx_venv
-        return subprocess.run(
-            [str(env_dir / "bin" / argv[0]), *argv[1:]],
-            cwd=cwd,
-            env=env,
-            capture_output=True,
-            text=True,
-            timeout=600,
-        )
+    most 400 MiB (``du -sh``). The same wheel as :class:`TestWheel` (one build)."""
 
     def test_no_torch_and_small(self, onnx_venv, tmp_path):
         code = (
@@ -171,13 +174,14 @@ class TestInferenceWithoutTorch:
             "import sys; assert 'torch' not in sys.modules\n"
             "print('ok')\n"
         )
-        r = self._run(onnx_venv, "python", "-c", code, cwd=tmp_path)
+        r = _run_in(onnx_venv, "python", "-c", code, cwd=tmp_path)
         assert r.returncode == 0 and r.stdout.strip() == "ok", r.stderr
-        size = _disk_mb(onnx_venv[0])
-        assert size <= 400, f"the [onnx] venv takes {size:.0f} MB"
+        size = _disk_mib(onnx_venv[0])
+        print(f"the [onnx] venv: {size:.0f} MiB")
+        assert size <= 400, f"the [onnx] venv takes {size:.0f} MiB (du -sh)"
 
     def test_demo_and_predict(self, onnx_venv, tmp_path):
-        r = self._run(onnx_venv, "kdfvote", "demo", "--n", "1", "--out", "d", cwd=tmp_path)
+        r = _run_in(onnx_venv, "kdfvote", "demo", "--n", "1", "--out", "d", cwd=tmp_path)
         assert r.returncode == 0, r.stderr
         assert " mean " in r.stdout and (tmp_path / "d" / "scene_0.png").exists()
         assert "Traceback" not in r.stderr
@@ -188,10 +192,10 @@ class TestInferenceWithoutTorch:
             "cv2.imwrite('swab.png', cv2.cvtColor(it['image'], cv2.COLOR_RGB2BGR))\n"
             "K = it['K']; print(f'{K[0, 0]},{K[1, 1]},{K[0, 2]},{K[1, 2]}')\n"
         )
-        r = self._run(onnx_venv, "python", "-c", code, cwd=tmp_path)
+        r = _run_in(onnx_venv, "python", "-c", code, cwd=tmp_path)
         assert r.returncode == 0, r.stderr
         argv = ("kdfvote", "predict", "swab", "swab.png", "--K", r.stdout.strip(), "--out", "p")
-        r = self._run(onnx_venv, *argv, cwd=tmp_path)
+        r = _run_in(onnx_venv, *argv, cwd=tmp_path)
         assert r.returncode == 0, r.stderr
         (entry,) = json.loads((tmp_path / "p" / "poses.json").read_text()).values()
         assert entry["solver"] == "axis" and 0.3 < entry["confidence"] <= 1, entry
