@@ -8,7 +8,7 @@ In this process, on the same inputs:
 - ``train``: one training step at 256 x 256, batch 8 (forward, soft-L1 + BCE, backward, AdamW)
   in each network's fastest precision; target: Lite0 >= 2 x the resnet18 KDFNet's images/s.
 - ``frame``: image -> network -> vote over the predicted mask (a disc, so that the vote does the
-  same work for both) -> PnP for a Lite0 KDFNet with the swab's shape (2 keypoints, axis pose)
+  same work for both) -> PnP for a Lite0 KDFNet with the swab's shape (3 keypoints, axis pose)
   against a plain torchvision resnet18 classifier forward at 256 x 256; target: <= 1.0 x and
   under 40 ms.
 - ``stride``: exact fields of 9 keypoints sampled at stride 1, 2, 4 and 8, the log fields
@@ -102,13 +102,16 @@ def bench_frame(repeats: int) -> dict:
     from kdfvote.pipeline import PoseEstimator
 
     torch.manual_seed(0)
-    net = KDFNet(2, "efficientnet-lite0").eval()
+    net = KDFNet(3, "efficientnet-lite0").eval()
     net.checkpoint_meta = {
-        "object": {"name": "swab-shaped", "keypoints_3d": [[0, 0, -30.0], [0, 0, 30.0]]},
+        "object": {
+            "name": "swab-shaped",
+            "keypoints_3d": [[0, 0, -30.0], [0, 0, 0.0], [0, 0, 30.0]],
+        },
         "input_size": [256, 256],
         "r": net.r,
     }
-    est = PoseEstimator(net, keypoints_3d=np.array([[0, 0, -30.0], [0, 0, 30.0]]))
+    est = PoseEstimator(net, runtime="torch")
     yy, xx = np.mgrid[0:256, 0:256]
     disc = (xx - 128) ** 2 + (yy - 128) ** 2 < 60**2
     K = np.array([[300.0, 0, 127.5], [0, 300.0, 127.5], [0, 0, 1]])
@@ -116,7 +119,9 @@ def bench_frame(repeats: int) -> dict:
 
     def frame():
         pred, item = est.predict(img, K)
-        pred = pred._replace(mask=disc[None].astype(np.float32))  # the same vote for any weights
+        pred = pred._replace(
+            mask=disc[None].astype(np.float32)
+        )  # the same vote whatever the weights
         est.pose_from_prediction(pred, 0, item)
 
     clf = torchvision.models.resnet18(weights=None).eval()
