@@ -238,3 +238,27 @@ def test_shipped_lmo_model():
     a = est.model.predict_fields(img, obj_id=9, bf16=False)
     b = onnx.model.predict_fields(img, obj_id=9)
     np.testing.assert_allclose(a.t, b.t, atol=1e-4)
+
+
+def test_adi_without_scipy_equals_the_kd_tree(monkeypatch):
+    """ADD-S's nearest distances in plain NumPy (the torch- and SciPy-free install) equal
+    bop_toolkit's cKDTree query."""
+    import builtins
+
+    from kdfvote.evaluation import metrics
+
+    rng = np.random.default_rng(0)
+    pts = rng.normal(size=(700, 3)) * 40
+    R = [np.linalg.qr(rng.normal(size=(3, 3)))[0] for _ in range(2)]
+    R = [r * np.sign(np.linalg.det(r)) for r in R]
+    with_scipy = metrics.adi(R[0], [1.0, 2, 3], R[1], [0.0, 0, 0], pts)
+    real_import = builtins.__import__
+
+    def no_scipy(name, *args, **kw):
+        if name.startswith("scipy"):
+            raise ImportError("no scipy here")
+        return real_import(name, *args, **kw)
+
+    monkeypatch.setattr(builtins, "__import__", no_scipy)
+    without = metrics.adi(R[0], [1.0, 2, 3], R[1], [0.0, 0, 0], pts)
+    assert without == pytest.approx(with_scipy, rel=1e-9)

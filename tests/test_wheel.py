@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import REPO
+from conftest import REPO, require_data
 
 pytestmark = pytest.mark.slow
 
@@ -200,6 +200,19 @@ class TestInferenceWithoutTorch:
         (entry,) = json.loads((tmp_path / "p" / "poses.json").read_text()).values()
         assert entry["solver"] == "axis" and 0.3 < entry["confidence"] <= 1, entry
         assert (tmp_path / "p" / "swab_pose.png").exists()
+
+    def test_eval_pretrained_lmo(self, onnx_venv, tmp_path):
+        """``kdfvote eval --pretrained lmo`` on real LM-O frames without torch or SciPy: the
+        eight-object ONNX model, the BOP reader, ADD-S in NumPy, the BOP CSV."""
+        lmo = require_data("lmo")
+        argv = ("kdfvote", "eval", "--bop", str(lmo), "--pretrained", "lmo", "--boxes", "gt")
+        argv += ("--targets", str(lmo / "test_targets_bop19.json"), "--limit", "1")
+        r = _run_in(onnx_venv, *argv, "--csv", "lmo.csv", "--out", "r", "--no-progress",
+                    cwd=tmp_path)  # fmt: skip
+        assert r.returncode == 0, r.stderr
+        rows = (tmp_path / "lmo.csv").read_text().splitlines()
+        assert rows[0] == "scene_id,im_id,obj_id,score,R,t,time"
+        assert {int(row.split(",")[2]) for row in rows[1:]} == {1, 5, 6, 8, 9, 10, 11, 12}
 
 
 class TestSdist:

@@ -21,7 +21,9 @@ from .._usage import UsageError
 from . import _extras
 from ._args import add_no_progress, positive_int
 
-EXTRAS = ("geometry",)  # BOP images, masks and metrics; checkpoints and --workers load torch
+# BOP images, masks, meshes and the bar (OpenCV, trimesh, tqdm: in [onnx] as in [geometry]);
+# checkpoints and --workers add torch, ONNX files onnxruntime: see _check_extras
+EXTRAS: tuple[str, ...] = ()
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -120,6 +122,10 @@ def _check_extras(args: argparse.Namespace, world: int) -> None:
     """torch for checkpoints, frame-loading workers and torchrun; onnx for exported models, and
     for shipped models (``--pretrained``) where torch is missing."""
     paths = [spec.split("=", 1)[-1] for spec in args.checkpoints]
+    base = ("cv2", "trimesh", "tqdm")
+    if not all(importlib.util.find_spec(m) is not None for m in base):
+        has_torch = importlib.util.find_spec("torch") is not None
+        _extras.check("eval", ("geometry",) if has_torch else ("onnx",))
     if world > 1 or args.workers > 0 or any(not p.endswith(".onnx") for p in paths):
         _extras.check("eval", ("torch",))
     if any(p.endswith(".onnx") for p in paths):

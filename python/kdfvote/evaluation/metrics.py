@@ -136,7 +136,8 @@ def adi(R_est, t_est, R_gt, t_gt, pts):
     """ADD-S: mean distance from each model point in the true pose to the nearest in the estimate.
 
     As bop_toolkit: a ``scipy.spatial.cKDTree`` on the points in the estimated pose, queried with
-    the points in the ground-truth pose (k = 1).
+    the points in the ground-truth pose (k = 1); without SciPy (the torch-free ``[onnx]``
+    install) the same nearest distances by brute force in NumPy, in blocks.
 
     Args:
         R_est, t_est, R_gt, t_gt: poses as in :func:`add`.
@@ -145,17 +146,29 @@ def adi(R_est, t_est, R_gt, t_gt, pts):
     Returns:
         float, or (B,) float64; in the model's units. Never larger than :func:`add`.
     """
-    from scipy.spatial import cKDTree
-
     Re, tE, Rg, tG, single = _pair(R_est, t_est, R_gt, t_gt)
     p = _model(pts)
     out = np.empty(Re.shape[0])
     for i in range(Re.shape[0]):
         pts_est = p @ Re[i].T + tE[i]
         pts_gt = p @ Rg[i].T + tG[i]
-        nn_dists, _ = cKDTree(pts_est).query(pts_gt, k=1)
-        out[i] = nn_dists.mean()
+        out[i] = _nearest_distances(pts_est, pts_gt).mean()
     return _out(out, single, "adi")
+
+
+def _nearest_distances(ref: np.ndarray, query: np.ndarray) -> np.ndarray:
+    """For each query point, the distance to the nearest point of ``ref``."""
+    try:
+        from scipy.spatial import cKDTree
+    except ImportError:
+        out = np.empty(len(query))
+        ref_sq = (ref**2).sum(1)
+        for s in range(0, len(query), 256):  # |q - r|^2 = |q|^2 - 2 q.r + |r|^2, 256 rows at once
+            q = query[s : s + 256]
+            d2 = (q**2).sum(1)[:, None] - 2.0 * q @ ref.T + ref_sq[None, :]
+            out[s : s + 256] = np.sqrt(np.maximum(d2.min(axis=1), 0.0))
+        return out
+    return cKDTree(ref).query(query, k=1)[0]
 
 
 def add_s(R_est, t_est, R_gt, t_gt, pts, *, symmetric: bool = False):
