@@ -22,7 +22,6 @@ import json
 import logging
 import os
 import time
-import warnings
 from pathlib import Path
 from typing import Any
 
@@ -31,14 +30,21 @@ import numpy as np
 from .._usage import UsageError
 from . import _extras
 from ._args import add_no_progress, positive_int
+from ._poses import (
+    FRAME_SUFFIXES,
+    VIDEO_CODECS,
+    Warnings,
+    csv_row,
+    estimate_boxes,
+    frames_in,
+    write_csv,
+)
 
 EXTRAS: tuple[str, ...] = ()  # checked in run(): the model's runtime, OpenCV and tqdm
 
 log = logging.getLogger("kdfvote.cli.predict")
 
 #: What a folder of frames may hold (sorted by name) and what ``--out`` may write a video as.
-FRAME_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
-VIDEO_CODECS = {".mp4": "mp4v", ".avi": "MJPG", ".mkv": "mp4v"}
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -180,10 +186,6 @@ def _unreadable_image(cv2, path: str) -> str | None:
     return None
 
 
-def _frames_in(folder: Path) -> list[Path]:
-    return sorted(f for f in folder.iterdir() if f.suffix.lower() in FRAME_SUFFIXES)
-
-
 def _check_inputs(args: argparse.Namespace, cv2) -> None:
     """Every input, before anything is loaded or written: usage errors name all that is wrong."""
     streaming = args.video is not None or args.camera is not None
@@ -221,7 +223,7 @@ def _check_inputs(args: argparse.Namespace, cv2) -> None:
 def _check_video(cv2, source: str) -> None:
     path = Path(source)
     if path.is_dir():
-        if not _frames_in(path):
+        if not frames_in(path):
             raise UsageError(
                 f"--video: {source}: a folder with no frames ({', '.join(FRAME_SUFFIXES)})"
             )
@@ -273,19 +275,6 @@ def _detections(args: argparse.Namespace, obj_id: int | None):
     return load_detections(args.detections, best_only=not args.all_detections)
 
 
-def _csv_row(ids: tuple[int, int, int | None], pose, frame_time: float) -> dict[str, Any]:
-    scene_id, im_id, obj_id = ids
-    return {
-        "scene_id": scene_id,
-        "im_id": im_id,
-        "obj_id": obj_id or 0,
-        "score": pose.confidence,  # the pose's confidence (docs/pipeline.md)
-        "R": pose.R,
-        "t": pose.t,
-        "time": frame_time,
-    }
-
-
 def _entries(path, boxes, poses, frame_time, ids, rows: list, say) -> list[dict[str, Any]]:
     """``poses.json``'s entries of one image (a pose or an error per box); the poses' CSV rows
     are appended to ``rows``; ``say`` prints a result line (clear of the progress bar)."""
@@ -297,7 +286,7 @@ def _entries(path, boxes, poses, frame_time, ids, rows: list, say) -> list[dict[
             log.warning("%s: no pose (%s)", path, pose)
             continue
         entries.append({**pose.to_dict(), "time": frame_time, "roi": roi})
-        rows.append(_csv_row(ids, pose, frame_time))
+        rows.append(csv_row(ids, pose, frame_time))
         say(f"{path}: t = {np.round(pose.t, 1).tolist()}, confidence {pose.confidence:.2f}")
     return entries
 
@@ -335,36 +324,6 @@ class _Drawing:
         return pic
 
 
-class _Warnings:
-    """The estimator's warnings (an image unlike the training views), each said once on stderr
-    as a plain line instead of Python's warning format."""
-
-    def __init__(self) -> None:
-        self.seen: set[str] = set()
-
-    def call(self, fn, *a, **kw):
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always")
-            try:
-                return fn(*a, **kw)
-            finally:
-                for w in caught:
-                    msg = str(w.message)
-                    if msg not in self.seen:
-                        self.seen.add(msg)
-                        log.warning("warning: %s", msg)
-
-
-def _estimate_boxes(est, rgb, K, boxes, said: _Warnings) -> list:
-    poses: list = []
-    for box, _, _ in boxes:
-        try:
-            poses.append(said.call(est.estimate, rgb, K, roi=box))
-        except (ValueError, RuntimeError) as e:  # no object, too few keypoints: go on
-            poses.append(e)
-    return poses
-
-
 def _run_images(args, est, K, roi, obj_id, dets, draw: _Drawing, out: Path) -> int:
     import cv2
     from tqdm.auto import tqdm
@@ -375,7 +334,7 @@ def _run_images(args, est, K, roi, obj_id, dets, draw: _Drawing, out: Path) -> i
     results: dict[str, Any] = {}
     rows: list[dict[str, Any]] = []
     failed = 0
-    said = _Warnings()
+    said = Warnings()
     images = tqdm(args.images, desc="predict", disable=None if args.progress else True, leave=False)
     for index, path in enumerate(images):
         bgr = cv2.imread(path, cv2.IMREAD_COLOR)
@@ -396,7 +355,7 @@ def _run_images(args, est, K, roi, obj_id, dets, draw: _Drawing, out: Path) -> i
                 tqdm.write(f"{path}: no detection of object {obj_id}")
                 continue
         t0 = time.perf_counter()
-        poses = _estimate_boxes(est, rgb, K, boxes, said)
+        poses = estimate_boxes(est, rgb, K, boxes, said)
         frame_time = time.perf_counter() - t0 + max(b[2] for b in boxes)
         ids = (scene_id, im_id, obj_id)
         entries = _entries(path, boxes, poses, frame_time, ids, rows, tqdm.write)
@@ -410,16 +369,8 @@ def _run_images(args, est, K, roi, obj_id, dets, draw: _Drawing, out: Path) -> i
         f"wrote {out / 'poses.json'}"
         + (f"; {failed} of {len(args.images)} images failed" if failed else "")
     )
-    _write_csv(args.csv, rows)
+    write_csv(args.csv, rows)
     return 1 if failed else 0
-
-
-def _write_csv(path: str | None, rows: list[dict[str, Any]]) -> None:
-    if path:
-        from ..evaluation.bop_files import write_bop_csv
-
-        write_bop_csv(path, rows)
-        print(f"wrote {path}")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -446,7 +397,7 @@ def run(args: argparse.Namespace) -> int:
     if args.video is not None or args.camera is not None:
         from .predict_video import run_stream
 
-        return run_stream(args, est, K, roi, obj_id, draw, _Warnings())
+        return run_stream(args, est, K, roi, obj_id, draw, Warnings())
     out = Path(args.out or "predictions")
     out.mkdir(parents=True, exist_ok=True)
     return _run_images(args, est, K, roi, obj_id, dets, draw, out)

@@ -40,9 +40,9 @@ class FrameSource:
         self.cap: Any = None
         self.fps = 30.0
         if video is not None and Path(video).is_dir():
-            from .predict import _frames_in
+            from ._poses import frames_in
 
-            self.files = _frames_in(Path(video))
+            self.files = frames_in(Path(video))
             self.name = video
         else:
             self.cap = cv2.VideoCapture(video if video is not None else int(camera or 0))
@@ -85,7 +85,7 @@ class VideoOut:
     :meth:`close`; :meth:`abort` deletes it) or to a folder of PNGs."""
 
     def __init__(self, out: Path, fps: float) -> None:
-        from .predict import VIDEO_CODECS
+        from ._poses import VIDEO_CODECS
 
         self.out, self.fps = out, fps
         self.codec = VIDEO_CODECS.get(out.suffix.lower())
@@ -153,7 +153,7 @@ def run_stream(args, est, K, roi, obj_id, draw, said) -> int:
     from tqdm.auto import tqdm
 
     from .._io import atomic_write
-    from .predict import _csv_row, _estimate_boxes, _write_csv
+    from ._poses import csv_row, estimate_boxes, write_csv
 
     out, poses_path = _outputs(args)
     est.network  # noqa: B018 - build the runtime (an ONNX session, an export) before the clock
@@ -172,7 +172,7 @@ def run_stream(args, est, K, roi, obj_id, draw, said) -> int:
     try:
         for i, (name, rgb) in enumerate(source):
             t0 = time.perf_counter()
-            (pose,) = _estimate_boxes(est, rgb, K, [(roi, 1.0, 0.0)], said)
+            (pose,) = estimate_boxes(est, rgb, K, [(roi, 1.0, 0.0)], said)
             dt = time.perf_counter() - t0
             text = "no pose" if isinstance(pose, Exception) else f"confidence {pose.confidence:.2f}"
             pic = draw(rgb, K, [pose], text)
@@ -180,7 +180,7 @@ def run_stream(args, est, K, roi, obj_id, draw, said) -> int:
             writer.write(pic, name)
             frames.append(_frame_entry(i, name, pose, dt))
             if not isinstance(pose, Exception):
-                rows.append(_csv_row((args.scene_id, i, obj_id), pose, dt))
+                rows.append(csv_row((args.scene_id, i, obj_id), pose, dt))
             bar.update(1)
             if args.camera is not None and not _show(cv2, pic):
                 break
@@ -195,7 +195,7 @@ def run_stream(args, est, K, roi, obj_id, draw, said) -> int:
     writer.close()
     doc = {"source": source.name, "fps": source.fps, "K": np.asarray(K).tolist(), "frames": frames}
     atomic_write(poses_path, json.dumps(doc, indent=1))
-    _write_csv(args.csv, rows)
+    write_csv(args.csv, rows)
     n, failed = len(frames), sum("error" in f for f in frames)
     print(
         f"wrote {out} and {poses_path}"
