@@ -300,81 +300,58 @@ class FakeEstimator:
 
 
 class TestPredictErrors:
+    """Every input is checked before any work (issue 20): a usage error is one line, exit
+    status 2, and nothing is written."""
+
     def _err(self, capsys) -> list[str]:
         return capsys.readouterr().err.strip().splitlines()
 
+    def _image(self, tmp_path) -> str:
+        cv2 = require("cv2")
+        path = tmp_path / "x.png"
+        cv2.imwrite(str(path), np.zeros((48, 64, 3), np.uint8))
+        return str(path)
+
     def test_missing_checkpoint_is_one_line(self, tmp_path, capsys):
-        require("cv2")
+        img = self._image(tmp_path)
+        out = tmp_path / "o"
         rc = main(
-            [
-                "predict",
-                str(tmp_path / "none.pt"),
-                "x.png",
-                "--K",
-                "500,500,320,240",
-                "--out",
-                str(tmp_path / "o"),
-            ]
+            ["predict", str(tmp_path / "none.pt"), img, "--K", "500,500,32,24", "--out", str(out)]
         )
         err = self._err(capsys)
-        assert rc == 1 and len(err) == 1 and err[0].startswith("kdfvote: error:")
+        assert rc == 2 and len(err) == 1 and err[0].startswith("kdfvote: error:")
         assert "none.pt" in err[0] and "Traceback" not in err[0]
+        assert not out.exists()
 
     def test_corrupt_checkpoint(self, tmp_path, capsys):
-        require("cv2")
         require("torch")
+        img = self._image(tmp_path)
         (tmp_path / "bad.pt").write_bytes(b"\x00" * 100)
+        out = tmp_path / "o"
         rc = main(
-            [
-                "predict",
-                str(tmp_path / "bad.pt"),
-                "x.png",
-                "--K",
-                "500,500,320,240",
-                "--out",
-                str(tmp_path / "o"),
-            ]
+            ["predict", str(tmp_path / "bad.pt"), img, "--K", "500,500,32,24", "--out", str(out)]
         )
         err = self._err(capsys)
-        assert rc == 1 and "bad.pt" in err[0] and "readable" in err[0]
+        assert rc != 0 and "bad.pt" in err[-1] and "readable" in err[-1]
+        assert not (out / "poses.json").exists()
 
     @pytest.mark.parametrize("k", ["{not json", "1,2,3", '{"cam_K": [1, 2]}', "0,500,320,240"])
     def test_bad_K_is_a_usage_error(self, tmp_path, capsys, k):
-        require("cv2")
+        img = self._image(tmp_path)
         if k.startswith("{"):
             (tmp_path / "k.json").write_text(k)
             k = str(tmp_path / "k.json")
-        assert main(["predict", "x.pt", "x.png", "--K", k, "--out", str(tmp_path / "o")]) == 2
+        assert main(["predict", "swab", img, "--K", k, "--out", str(tmp_path / "o")]) == 2
         err = self._err(capsys)
         assert len(err) == 1 and err[0].startswith("kdfvote: error: --K")
+        assert not (tmp_path / "o").exists()
 
-    def test_predict_keeps_what_succeeded(self, tmp_path, capsys, monkeypatch):
-        cv2 = require("cv2")
-        import kdfvote.pipeline as P
-
-        monkeypatch.setattr(
-            P.PoseEstimator, "from_checkpoint", classmethod(lambda cls, *a, **k: FakeEstimator())
-        )
-        good = tmp_path / "good.png"
-        cv2.imwrite(str(good), np.zeros((48, 64, 3), np.uint8))
+    def test_a_bad_image_among_good_ones_writes_nothing(self, tmp_path, capsys):
+        good = self._image(tmp_path)
         (tmp_path / "bad.png").write_bytes(b"not a png")
         out = tmp_path / "o"
-        rc = main(
-            [
-                "predict",
-                "ck.pt",
-                str(good),
-                str(tmp_path / "bad.png"),
-                str(tmp_path / "missing.png"),
-                "--K",
-                "500,500,32,24",
-                "--out",
-                str(out),
-            ]
-        )
-        assert rc == 1
-        poses = json.loads((out / "poses.json").read_text())
-        assert poses[str(good)]["t"] == [0, 0, 500.0]
-        assert "error" in poses[str(tmp_path / "bad.png")]
-        assert "error" in poses[str(tmp_path / "missing.png")]
-        assert (out / "good_pose.png").exists()
+        argv = ["predict", "swab", good, str(tmp_path / "bad.png"), str(tmp_path / "missing.png")]
+        rc = main([*argv, "--K", "500,500,32,24", "--out", str(out)])
+        err = self._err(capsys)
+        assert rc == 2 and len(err) == 1 and "bad.png" in err[0]
+        assert not (out / "poses.json").exists()
