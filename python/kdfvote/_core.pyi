@@ -76,7 +76,7 @@ def default_threads() -> int: ...
 def _after_fork_in_child() -> None: ...
 
 # --- renderer ---
-# kdfvote.data.render wraps this; see kdfvote_core::raster for the conventions.
+# kdfvote.data.render wraps this; see kdfvote_core::render for the conventions.
 def rasterize(
     vertices: list[npt.NDArray[np.float64]],
     faces: list[npt.NDArray[np.int64]],

@@ -1,6 +1,6 @@
 """Headless CPU rendering of triangle meshes: RGB, depth and instance masks.
 
-A small z-buffer rasterizer in the Rust core (``kdfvote_core::raster``) does the work, parallel
+A small z-buffer rasterizer in the Rust core (``kdfvote_core::render``) does the work, parallel
 over images and bands of rows, with the GIL released: no OpenGL, OSMesa or EGL, nothing beyond
 ``pip install``.
 
