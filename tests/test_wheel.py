@@ -212,7 +212,11 @@ class TestInferenceWithoutTorch:
         assert r.returncode == 0, r.stderr
         rows = (tmp_path / "lmo.csv").read_text().splitlines()
         assert rows[0] == "scene_id,im_id,obj_id,score,R,t,time"
-        assert {int(row.split(",")[2]) for row in rows[1:]} == {1, 5, 6, 8, 9, 10, 11, 12}
+        objects = {1, 5, 6, 8, 9, 10, 11, 12}
+        # a row per pose found (an instance without a pose has none); a report row per object
+        assert {int(row.split(",")[2]) for row in rows[1:]} <= objects and len(rows) > 1
+        report = json.loads((tmp_path / "r.json").read_text())
+        assert {row["obj_id"] for row in report["rows"]} == objects
 
 
 class TestSdist:
