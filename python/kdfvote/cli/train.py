@@ -120,7 +120,10 @@ def _mesh_options() -> list[tuple[Any, str, dict]]:
         (
             "--backgrounds",
             "backgrounds",
-            {"help": "folder of photographs to render over (dataset mesh; none: procedural)"},
+            {
+                "help": "folder of photographs to render over (mesh: none = procedural; toy: "
+                "with flat and procedural ones, none = black)"
+            },
         ),
     ]
 

@@ -17,7 +17,9 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["IMAGE_SUFFIXES", "PhotoBackgrounds", "random_background"]
+from ._batched import BatchRenderedDataset
+
+__all__ = ["IMAGE_SUFFIXES", "OverBackgrounds", "PhotoBackgrounds", "random_background"]
 
 #: The files :class:`PhotoBackgrounds` reads (case-insensitive).
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".webp")
@@ -111,3 +113,57 @@ def random_background(
 
         return procedural_background(rng, width, height)
     return photos.sample(rng, width, height)
+
+
+class OverBackgrounds(BatchRenderedDataset):
+    """A rendered dataset's items composited over varied backgrounds.
+
+    Item ``i`` is ``dataset``'s item ``i`` with every pixel outside its ``mask`` replaced by
+    :func:`random_background` (drawn from ``np.random.default_rng([seed, 0xB6, i])``): flat colours
+    (black among them) with probability ``plain``, procedural clutter with ``procedural``, else a
+    window of one of ``photos``. Meant for renders over black, such as
+    :class:`kdfvote.data.toy.SwabDataset`, whose networks otherwise learn the black
+    (``kdfvote train --dataset toy --backgrounds DIR``). Every other attribute is the wrapped
+    dataset's.
+    """
+
+    def __init__(
+        self,
+        dataset: BatchRenderedDataset,
+        photos: PhotoBackgrounds | None = None,
+        *,
+        seed: int = 0,
+        plain: float = 0.3,
+        procedural: float = 0.2,
+    ) -> None:
+        if not (0.0 <= plain <= 1.0 and 0.0 <= procedural <= 1.0 and plain + procedural <= 1.0):
+            raise ValueError(
+                f"plain, procedural: expected probabilities summing to <= 1, got {plain}, "
+                f"{procedural}"
+            )
+        self.dataset, self.photos = dataset, photos
+        self.seed, self.plain, self.procedural = int(seed), float(plain), float(procedural)
+        self.n = len(dataset)
+
+    def __getattr__(self, name: str):
+        # only called for what this class lacks; "dataset" itself guards unpickling
+        if name == "dataset" or name.startswith("__"):
+            raise AttributeError(name)
+        return getattr(self.dataset, name)
+
+    def items(self, indices) -> list[dict]:
+        idx = [self._index(i) for i in indices]
+        out = []
+        for i, item in zip(idx, self.dataset.items(idx), strict=True):
+            image = np.asarray(item["image"])
+            h, w = image.shape[:2]
+            rng = np.random.default_rng([self.seed, 0xB6, i])
+            bg = random_background(
+                rng, w, h, self.photos, procedural=self.procedural, plain=self.plain
+            )
+            mask = np.asarray(item["mask"], bool)[..., None]
+            out.append({**item, "image": np.where(mask, image, bg)})
+        return out
+
+    def __repr__(self) -> str:
+        return f"OverBackgrounds({self.dataset!r}, photos={self.photos is not None})"

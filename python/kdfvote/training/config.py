@@ -58,7 +58,10 @@ class TrainConfig:
             (default: LINEMOD's), with ``image_size`` ``[W, H]`` (default 640 x 480).
         distance: dataset "mesh": ``[min, max]`` depth of the objects in mm (default: where the
             largest object spans 15-50 % of the image's shorter side).
-        backgrounds: dataset "mesh": a folder of photographs to render over (None: procedural).
+        backgrounds: a folder of photographs to render over. Dataset "mesh": the objects' crops
+            over them (None: procedural clutter). Dataset "toy": the swab scenes over flat
+            colours (black among them), procedural clutter and these photographs
+            (``kdfvote.data.backgrounds.OverBackgrounds``; None: the set's black).
         decoder: efficientnet-lite0's decoder settings (``kdfvote.model.DEFAULT_DECODER``).
         field: "distance" (KDFNet's fields, soft-L1) or "direction" (PVNet's unit vectors,
             smooth-L1 over the object's pixels), ``kdfvote.model.FIELDS``.

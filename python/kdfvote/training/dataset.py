@@ -221,7 +221,12 @@ def make_source(config: TrainConfig) -> Source:
         from ..data.toy import SwabDataset
 
         size = config.input_size if config.scene_size is None else config.scene_size
-        return SwabDataset(config.dataset_size, seed=config.seed, size=size)
+        swabs = SwabDataset(config.dataset_size, seed=config.seed, size=size)
+        if config.backgrounds is None:
+            return swabs
+        from ..data.backgrounds import OverBackgrounds, PhotoBackgrounds
+
+        return OverBackgrounds(swabs, PhotoBackgrounds(config.backgrounds), seed=config.seed)
     if config.dataset == "bop":
         if config.data_root is None or config.obj_id is None:
             raise ValueError("dataset 'bop': set data_root (--data-root) and obj_id (--obj-id)")
