@@ -12,7 +12,11 @@ from conftest import DATA, require, require_data
 
 cv2 = require("cv2")
 
-from kdfvote.data.backgrounds import PhotoBackgrounds, random_background  # noqa: E402
+from kdfvote.data.backgrounds import (  # noqa: E402
+    OverBackgrounds,
+    PhotoBackgrounds,
+    random_background,
+)
 from kdfvote.data.mesh import Mesh  # noqa: E402
 from kdfvote.data.object_crops import ObjectCrops, canonical_rotation, cluster_vertices  # noqa: E402
 from kdfvote.geometry import project, random_rotation  # noqa: E402
@@ -145,6 +149,70 @@ class TestBackgrounds:
         rng = np.random.default_rng(0)
         for _ in range(5):
             assert photos.sample(rng, 64, 48).shape == (48, 64, 3)
+
+
+@pytest.fixture(scope="module")
+def photos(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("photos")
+    rng = np.random.default_rng(3)
+    for k in range(2):
+        cv2.imwrite(str(folder / f"p{k}.png"), rng.integers(0, 255, (50, 70, 3), np.uint8))
+    return PhotoBackgrounds(folder)
+
+
+class TestOverBackgrounds:
+    """The toy's swab scenes over varied backgrounds (``--dataset toy --backgrounds``)."""
+
+    def test_object_kept_background_replaced(self, photos):
+        from kdfvote.data.toy import SwabDataset
+
+        swabs = SwabDataset(12, seed=4, size=64)
+        over = OverBackgrounds(swabs, photos, seed=9)
+        assert len(over) == 12 and over.K is swabs.K  # the wrapped set's attributes
+        replaced = 0
+        for a, b in zip(swabs.items(range(12)), over.items(range(12)), strict=True):
+            m = a["mask"]
+            assert np.array_equal(b["image"][m], a["image"][m])
+            assert np.array_equal(b["keypoints_2d"], a["keypoints_2d"])
+            replaced += int(b["image"][~m].any())
+        assert replaced >= 9  # black is one background among many
+
+    def test_reproducible_per_item(self, photos):
+        from kdfvote.data.toy import SwabDataset
+
+        over = OverBackgrounds(SwabDataset(6, seed=1, size=48), photos, seed=2)
+        first = [it["image"] for it in over.items([5, 0, 3])]
+        assert np.array_equal(over[0]["image"], first[1])
+        assert np.array_equal(over[3]["image"], first[2])
+        other = OverBackgrounds(SwabDataset(6, seed=1, size=48), photos, seed=3)
+        assert not np.array_equal(other[0]["image"], over[0]["image"])
+
+    def test_pickles_for_loader_workers(self, photos):
+        import pickle
+
+        from kdfvote.data.toy import SwabDataset
+
+        over = OverBackgrounds(SwabDataset(4, size=32), photos)
+        back = pickle.loads(pickle.dumps(over))
+        assert np.array_equal(back[1]["image"], over[1]["image"])
+
+    def test_bad_probabilities(self):
+        from kdfvote.data.toy import SwabDataset
+
+        with pytest.raises(ValueError, match="plain, procedural"):
+            OverBackgrounds(SwabDataset(2, size=32), plain=0.9, procedural=0.2)
+
+    def test_make_source(self, tmp_path):
+        from kdfvote.training import TrainConfig
+        from kdfvote.training.dataset import make_source
+
+        cv2.imwrite(str(tmp_path / "p.png"), np.full((40, 40, 3), 200, np.uint8))
+        config = TrainConfig(dataset="toy", dataset_size=4, input_size=32)
+        assert not isinstance(make_source(config), OverBackgrounds)
+        config = TrainConfig(
+            dataset="toy", dataset_size=4, input_size=32, backgrounds=str(tmp_path)
+        )
+        assert isinstance(make_source(config), OverBackgrounds)
 
 
 def test_lmo_meshes_in_crops():
