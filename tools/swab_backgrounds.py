@@ -1,0 +1,147 @@
+"""Maintainers: a swab model on held-out scenes over black, grey, coloured and photographic
+backgrounds (issue 18's check that the model has not learned the toy's black).
+
+    python tools/swab_backgrounds.py swab --photos DIR [--n 60] [--seed 4242] \
+        [--out bench/results/swab_backgrounds.json] [--png docs/images/swab_backgrounds.png]
+
+The model is a shipped name (``swab``) or a checkpoint/weights file. Scenes are
+``SwabDataset(n, seed)`` (never the training or validation seeds); each is posed four times with
+everything outside the swab's mask replaced by: black (the set as rendered), mid-grey (128), one
+random saturated colour per scene, a window of one of the photographs in ``--photos`` (use
+photographs the model was not trained over). A scene counts when every keypoint reprojected
+with the estimated pose lies within 5 px of the truth (the swab bar: >= 90 % of scenes, median
+< 2 px). Writes the table as JSON and a picture: truth filled, estimate outlined.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+BACKGROUNDS = ("black", "grey", "coloured", "photo")
+
+
+def background(kind: str, rng: np.random.Generator, size: int, photos) -> np.ndarray:
+    """A (size, size, 3) uint8 background of ``kind``."""
+    import cv2
+
+    if kind == "black":
+        return np.zeros((size, size, 3), np.uint8)
+    if kind == "grey":
+        return np.full((size, size, 3), 128, np.uint8)
+    if kind == "coloured":
+        hsv = np.array([[[rng.integers(0, 180), rng.integers(150, 256), rng.integers(120, 256)]]])
+        rgb = cv2.cvtColor(hsv.astype(np.uint8), cv2.COLOR_HSV2RGB)[0, 0]
+        return np.broadcast_to(rgb, (size, size, 3)).copy()
+    return photos.sample(rng, size, size)
+
+
+def estimator(model: str):
+    from kdfvote.pipeline import PoseEstimator
+    from kdfvote.weights import PRETRAINED
+
+    if model in PRETRAINED:
+        return PoseEstimator.pretrained(model)
+    from kdfvote.model import load_model
+
+    return PoseEstimator(load_model(model))
+
+
+def measure(est, ds, photos, seed: int, progress: bool = True) -> tuple[dict, list]:
+    """Per background: the scenes' largest reprojected keypoint errors; and the first scenes'
+    composites with their poses (for the picture)."""
+    from tqdm import tqdm
+
+    from kdfvote.cli.demo_swab import scene_errors
+
+    errors: dict[str, list[float]] = {k: [] for k in BACKGROUNDS}
+    shown = []
+    for item in tqdm(ds, total=len(ds), desc="scenes", disable=not progress):
+        i = int(item["index"])
+        m = item["mask"][..., None]
+        for kind in BACKGROUNDS:
+            rng = np.random.default_rng([seed, i, BACKGROUNDS.index(kind)])
+            img = np.where(m, item["image"], background(kind, rng, ds.size, photos))
+            try:
+                pose = est.estimate(img, item["K"])
+            except ValueError:  # no pose: the scene counts as wrong
+                pose, err = None, np.inf
+            else:
+                err = scene_errors(pose, item, ds.mesh.vertices, ds.keypoints_3d)
+                err = err["reprojected_keypoint_px_max"]
+            errors[kind].append(float(err))
+            if i < 4:
+                shown.append((kind, i, img, item, pose, err))
+    return errors, shown
+
+
+def summary(errors: dict) -> dict:
+    out = {}
+    for kind, errs in errors.items():
+        e = np.asarray(errs)
+        out[kind] = {
+            "n": len(e),
+            "within_5px": float(np.mean(e < 5)),
+            "median_max_px": float(np.median(e)),
+        }
+    return out
+
+
+def picture(shown: list, table: dict, mesh) -> np.ndarray:
+    from kdfvote import viz
+
+    panels = []
+    for kind in BACKGROUNDS:
+        for _, i, img, item, pose, err in (s for s in shown if s[0] == kind):
+            truth = viz.silhouette(mesh, item["K"], item["R"], item["t"], *img.shape[:2])
+            out = viz.fill_silhouette(img, truth)
+            if pose is not None:
+                out = viz.draw_pose(out, item["K"], pose.R, pose.t, mesh=mesh)
+            t = table[kind]
+            title = f"{kind} ({100 * t['within_5px']:.0f}% <= 5 px), scene {i}: {err:.1f} px"
+            panels.append(viz.titled(out, title))
+    legend = [(viz.TRUTH, "truth", "fill"), (viz.ESTIMATE, "estimate", "outline")]
+    panels[0] = np.vstack([panels[0][:22], viz.draw_legend(panels[0][22:], legend)])
+    return viz.grid(panels, cols=len(panels) // len(BACKGROUNDS))
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("model", help="a shipped name (swab) or a checkpoint / weights file")
+    ap.add_argument("--photos", required=True, help="photographs the model was not trained over")
+    ap.add_argument("--n", type=int, default=60, help="held-out scenes")
+    ap.add_argument("--seed", type=int, default=4242, help="the scenes' seed (not train/val)")
+    ap.add_argument("--out", type=Path, default=None, help="JSON table")
+    ap.add_argument("--png", type=Path, default=None, help="picture")
+    args = ap.parse_args(argv)
+
+    from kdfvote._io import atomic_write
+    from kdfvote.data.backgrounds import PhotoBackgrounds
+    from kdfvote.data.toy import SPLIT_SEEDS, SwabDataset
+
+    if args.seed in SPLIT_SEEDS.values():
+        ap.error(f"--seed: {args.seed} is a training/validation seed; pick a held-out one")
+    photos = PhotoBackgrounds(args.photos)
+    est = estimator(args.model)
+    ds = SwabDataset(args.n, seed=args.seed, size=256)
+    errors, shown = measure(est, ds, photos, args.seed)
+    table = summary(errors)
+    for kind, row in table.items():
+        print(f"{kind:9s} {100 * row['within_5px']:5.1f} % within 5 px, "
+              f"median {row['median_max_px']:.2f} px")  # fmt: skip
+    result = {"model": args.model, "seed": args.seed, "photos": str(args.photos), "table": table}
+    if args.out is not None:
+        atomic_write(args.out, json.dumps(result, indent=1) + "\n")
+    if args.png is not None:
+        from kdfvote import viz
+
+        viz.save_png(args.png, picture(shown, table, ds.mesh))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
