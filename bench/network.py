@@ -7,10 +7,10 @@ In this process, on the same inputs:
   where the CPU has native bf16, ``kdfvote.model.cpu_bf16``); target: Lite0 <= 0.25 x resnet18.
 - ``train``: one training step at 256 x 256, batch 8 (forward, soft-L1 + BCE, backward, AdamW)
   in each network's fastest precision; target: Lite0 >= 2 x the resnet18 KDFNet's images/s.
-- ``frame``: image -> network -> vote over the predicted mask (a disc, so that the vote does the
-  same work for both) -> PnP for a Lite0 KDFNet with the swab's shape (3 keypoints, axis pose)
-  against a plain torchvision resnet18 classifier forward at 256 x 256; target: <= 1.0 x and
-  under 40 ms.
+- ``frame``: the shipped swab model's whole frame, ``PoseEstimator.pretrained("swab").estimate``
+  (image -> network -> vote over the predicted mask -> axis pose) on 8 held-out 256 x 256 toy
+  scenes, with the default runtime (onnxruntime where installed) and with torch, against a plain
+  torchvision resnet18 classifier forward at 256 x 256; target: <= 1.0 x and under 40 ms.
 - ``stride``: exact fields of 9 keypoints sampled at stride 1, 2, 4 and 8, the log fields
   upsampled bilinearly as :class:`kdfvote.encoders.LightDecoder` does, voted over an object
   mask; the keypoint error they leave (px, median and max over scenes).
@@ -96,34 +96,27 @@ def bench_train(nets: dict, repeats: int, batch: int = 8) -> dict:
     return out
 
 
-def bench_frame(repeats: int) -> dict:
+def bench_frame(repeats: int, model: str = "swab", scenes: int = 8) -> dict:
+    """The shipped swab model's ``PoseEstimator.estimate`` on held-out toy scenes (the mean over
+    the scenes of each scene's median time), with the default runtime (onnxruntime where it is
+    installed) and with torch, against a plain torchvision resnet18 classifier forward."""
     import torchvision
 
+    from kdfvote.data.toy import SwabDataset
     from kdfvote.pipeline import PoseEstimator
 
-    torch.manual_seed(0)
-    net = KDFNet(3, "efficientnet-lite0").eval()
-    net.checkpoint_meta = {
-        "object": {
-            "name": "swab-shaped",
-            "keypoints_3d": [[0, 0, -30.0], [0, 0, 0.0], [0, 0, 30.0]],
-        },
-        "input_size": [256, 256],
-        "r": net.r,
-    }
-    est = PoseEstimator(net, runtime="torch")
-    yy, xx = np.mgrid[0:256, 0:256]
-    disc = (xx - 128) ** 2 + (yy - 128) ** 2 < 60**2
-    K = np.array([[300.0, 0, 127.5], [0, 300.0, 127.5], [0, 0, 1]])
-    img = np.random.default_rng(0).integers(0, 255, (256, 256, 3), dtype=np.uint8)
-
-    def frame():
-        pred, item = est.predict(img, K)
-        pred = pred._replace(
-            mask=disc[None].astype(np.float32)
-        )  # the same vote whatever the weights
-        est.pose_from_prediction(pred, 0, item)
-
+    items = SwabDataset(scenes, seed=777, size=256).items(range(scenes))
+    out = {}
+    for runtime in ("auto", "torch"):
+        est = PoseEstimator.pretrained(model, runtime=runtime)
+        times = [
+            median_time(lambda it=it: est.estimate(it["image"], it["K"]), repeats, warmup=1)
+            for it in items
+        ]
+        ran = "torch" if est.network is est.model else "onnxruntime"
+        out[f"frame ({runtime}: {ran})"] = statistics.mean(times)
+        if runtime == "auto":
+            out["frame"] = out[f"frame ({runtime}: {ran})"]
     clf = torchvision.models.resnet18(weights=None).eval()
     x = torch.rand(1, 3, 256, 256)
 
@@ -131,10 +124,8 @@ def bench_frame(repeats: int) -> dict:
         with torch.no_grad():
             clf(x)
 
-    return {
-        "frame": median_time(frame, repeats),
-        "resnet18 classifier": median_time(classify, repeats),
-    }
+    out["resnet18 classifier"] = median_time(classify, repeats)
+    return out
 
 
 def bench_stride(scenes: int) -> dict:
@@ -175,6 +166,7 @@ def main(argv=None) -> int:
     fwd = bench_forward(nets, args.repeats)
     train = bench_train(nets, args.repeats)
     frame = bench_frame(args.repeats)
+    swab_arch = kdfvote.PoseEstimator.pretrained("swab", runtime="torch").model.backbone_name
     stride = bench_stride(args.scenes)
     best = {n: max(v for k, v in train.items() if k.startswith(n)) for n in nets}
     fbest = {n: min(v for k, v in fwd.items() if k.startswith(n)) for n in nets}
@@ -189,9 +181,10 @@ def main(argv=None) -> int:
     print("train step 256x256, batch 8")
     for k, v in train.items():
         print(f"  {k:38s} {v:8.2f} images/s")
-    print("whole frame (swab-shaped Lite0 model)")
+    print(f"whole frame (the shipped swab model: {swab_arch})")
     for k, v in frame.items():
-        print(f"  {k:38s} {v * 1e3:8.1f} ms")
+        if k != "frame":  # the default runtime's, printed under its name
+            print(f"  {k:38s} {v * 1e3:8.1f} ms")
     print("vote on fields at stride s, upsampled (max keypoint error per scene, px)")
     for s, v in stride.items():
         print(f"  stride {s}: median {v['median']:.3f}  max {v['max']:.3f}")
@@ -206,6 +199,7 @@ def main(argv=None) -> int:
         "forward_s": fwd,
         "train_images_per_s": train,
         "frame_s": frame,
+        "frame_model": swab_arch,
         "stride_error_px": {str(k): v for k, v in stride.items()},
         "ratios": ratios,
     }

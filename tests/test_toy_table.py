@@ -12,7 +12,12 @@ from conftest import require
 require("cv2")
 
 from kdfvote.cli import main  # noqa: E402
-from kdfvote.evaluation.toy_table import ToySettings, noisy_fields, toy_table  # noqa: E402
+from kdfvote.evaluation.toy_table import (  # noqa: E402
+    ToySettings,
+    format_table,
+    noisy_fields,
+    toy_table,
+)
 
 
 def test_noise_moves_circles_and_lines_by_the_same_amount():
@@ -55,6 +60,19 @@ def test_exact_fields_are_perfect_for_distances():
     assert r["median_px"]["distance"]["occluded"] < 0.05
 
 
+def test_onto_axis_can_be_left_out():
+    """``onto_axis=False`` poses from the voted keypoints themselves: on exact fields they are
+    the true ones, so the error vanishes, while the mask's axis (under perspective a little off
+    the projected axis) moves them slightly."""
+    exact = {"n": 4, "seed": 5, "sigma": 0.0, "sigma_rel": 0.0, "outliers": 0.0}
+    voted = toy_table(ToySettings(**exact, onto_axis=False), progress=False)
+    moved = toy_table(ToySettings(**exact), progress=False)
+    assert voted["settings"]["onto_axis"] is False and moved["settings"]["onto_axis"] is True
+    assert voted["median_px"]["distance"]["mask"] < 0.01
+    assert voted["median_px"]["distance"]["mask"] < moved["median_px"]["distance"]["mask"]
+    assert "no onto_axis" in format_table(voted) and "no onto_axis" not in format_table(moved)
+
+
 def test_cli_writes_the_json(tmp_path, capsys):
     out = tmp_path / "toy.json"
     assert main(["toy-table", "--n", "3", "--seed", "11", "--json", str(out), "--no-progress"]) == 0
@@ -64,6 +82,10 @@ def test_cli_writes_the_json(tmp_path, capsys):
     assert set(data["distance"]) == {"mask", "occluded"}
     assert 0.0 <= data["direction"]["occluded"] <= 1.0
     assert data["settings"]["n"] == 3 and data["settings"]["fields"] == "noisy"
+    assert data["settings"]["onto_axis"] is True
+    argv = ["toy-table", "--n", "1", "--seed", "11", "--no-onto-axis", "--json", str(out)]
+    assert main([*argv, "--no-progress"]) == 0
+    assert json.loads(out.read_text())["settings"]["onto_axis"] is False
 
 
 def test_trained_needs_checkpoints():

@@ -54,6 +54,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         action="store_false",
         help="axis pose without the votes' covariances",
     )
+    p.add_argument(
+        "--no-onto-axis",
+        dest="onto_axis",
+        action="store_false",
+        help="pose from the voted keypoints, without moving them onto the mask's axis",
+    )
     p.add_argument("--json", dest="json_out", help="write the result as JSON here")
     add_no_progress(p)
 
@@ -78,6 +84,7 @@ def run(args: argparse.Namespace) -> int:
         max_distance=args.max_distance,
         refine=args.refine,
         weighted=args.weighted,
+        onto_axis=args.onto_axis,
         distance_ckpt=args.distance_ckpt,
         direction_ckpt=args.direction_ckpt,
     )

@@ -82,6 +82,9 @@ class ToySettings:
             the network's when this is None (tuned, else the training limit).
         weighted: weight the axis pose by the votes' keypoint covariances (``PoseEstimator``'s
             default; needs ``refine``).
+        onto_axis: move the voted keypoints onto the voters' mask axis before the axis pose
+            (``pose_from_keypoints(onto_axis=)``, ``PoseEstimator``'s default); False: the
+            voted keypoints as they are.
         distance_ckpt, direction_ckpt: the networks of "trained".
         vote_seed: the votes' seed.
     """
@@ -101,6 +104,7 @@ class ToySettings:
     max_distance: float | None = None
     refine: bool = True
     weighted: bool = True
+    onto_axis: bool = True
     distance_ckpt: str | None = None
     direction_ckpt: str | None = None
     vote_seed: int = 0
@@ -154,18 +158,6 @@ def _proj_error(R, t, item, pts, kps3) -> float:
     return float(proj(Re, te, Rg, tg, item["K"], pts))
 
 
-def _pose_error(res, item, pts, kps3, weighted: bool, mask) -> float:
-    from ..pipeline import pose_from_keypoints
-
-    try:
-        pose = pose_from_keypoints(
-            res, item["K"], kps3, weighted=weighted, solver="axis", mask=mask
-        )
-    except ValueError:  # too few keypoints found: a miss
-        return float("inf")
-    return _proj_error(pose.R, pose.t, item, pts, kps3)
-
-
 @dataclass(frozen=True)
 class _VoteSetup:
     """The votes' settings as run: the settings resolved against the trained networks."""
@@ -174,6 +166,25 @@ class _VoteSetup:
     max_distance: float | None
     distance_refine: bool | Refinement
     weighted: bool
+    onto_axis: bool
+
+
+def _pose_error(res, item, pts, kps3, setup: _VoteSetup, mask) -> float:
+    from ..pipeline import pose_from_keypoints
+
+    try:
+        pose = pose_from_keypoints(
+            res,
+            item["K"],
+            kps3,
+            weighted=setup.weighted,
+            solver="axis",
+            mask=mask,
+            onto_axis=setup.onto_axis,
+        )
+    except ValueError:  # too few keypoints found: a miss
+        return float("inf")
+    return _proj_error(pose.R, pose.t, item, pts, kps3)
 
 
 def _check_settings(s: ToySettings) -> None:
@@ -223,6 +234,7 @@ def _vote_setup(s: ToySettings, nets: Mapping[str, Any]) -> _VoteSetup:
         max_distance=max_distance,
         distance_refine=refine,
         weighted=s.weighted and s.refine,
+        onto_axis=s.onto_axis,
     )
 
 
@@ -263,7 +275,7 @@ def _scene_errors(item, dist, dirs, voters, s: ToySettings, setup: _VoteSetup, d
         seed=s.vote_seed,
         refine=setup.distance_refine,
     )
-    out = {"distance": _pose_error(res, item, pts, kps3, setup.weighted, voters)}
+    out = {"distance": _pose_error(res, item, pts, kps3, setup, voters)}
     for m, cos in (("direction", s.cos_threshold), ("direction_tight", s.tight_cos_threshold)):
         res = direction_vote(
             dirs,
@@ -274,7 +286,7 @@ def _scene_errors(item, dist, dirs, voters, s: ToySettings, setup: _VoteSetup, d
             seed=s.vote_seed,
             refine=s.refine,
         )
-        out[m] = _pose_error(res, item, pts, kps3, setup.weighted, voters)
+        out[m] = _pose_error(res, item, pts, kps3, setup, voters)
     return out
 
 
@@ -361,6 +373,8 @@ def format_table(result: dict[str, Any]) -> str:
         if s["fields"] == "noisy"
         else "trained networks"
     )
+    if not s.get("onto_axis", True):
+        what += ", voted keypoints (no onto_axis)"
     lines = [
         f"2D projection accuracy at 1 px, {s['n']} swab scenes of {s['size']} px, {what}:",
         "",
