@@ -21,8 +21,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default="noisy",
         help="noisy analytic fields (no network) or two trained checkpoints",
     )
-    p.add_argument("--distance", dest="distance_ckpt", help="distance checkpoint (trained)")
-    p.add_argument("--direction", dest="direction_ckpt", help="direction checkpoint (trained)")
+    p.add_argument(
+        "--distance", dest="distance_ckpt", help="distance checkpoint or shipped name (trained)"
+    )
+    p.add_argument(
+        "--direction", dest="direction_ckpt", help="direction checkpoint or shipped name (trained)"
+    )
     p.add_argument("--n", type=int, default=d.n, help=f"validation scenes (default {d.n})")
     p.add_argument("--seed", type=int, default=None, help="scenes' seed (default: val split)")
     p.add_argument("--sigma", type=float, default=d.sigma, help="noisy: px of displacement")

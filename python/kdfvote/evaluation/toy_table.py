@@ -85,7 +85,8 @@ class ToySettings:
         onto_axis: move the voted keypoints onto the voters' mask axis before the axis pose
             (``pose_from_keypoints(onto_axis=)``, ``PoseEstimator``'s default); False: the
             voted keypoints as they are.
-        distance_ckpt, direction_ckpt: the networks of "trained".
+        distance_ckpt, direction_ckpt: the networks of "trained": checkpoint or weights files,
+            or shipped names (``"swab"``, ``"swab-direction"``).
         vote_seed: the votes' seed.
     """
 
@@ -204,12 +205,13 @@ def _networks(s: ToySettings) -> dict[str, Any]:
     if s.fields != "trained":
         return {}
     from ..model import load_model
+    from ..weights import PRETRAINED, pretrained_path
 
     nets: dict[str, Any] = {}
     for kind, path in (("distance", s.distance_ckpt), ("direction", s.direction_ckpt)):
         if path is None:
             raise ValueError(f"{kind}_ckpt: --fields trained needs a {kind} checkpoint")
-        nets[kind] = load_model(path)
+        nets[kind] = load_model(pretrained_path(path) if path in PRETRAINED else path)
         if getattr(nets[kind], "field", "distance") != kind:
             raise ValueError(f"{kind}_ckpt: {path} holds a {nets[kind].field} network")
     return nets
