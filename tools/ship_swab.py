@@ -1,7 +1,8 @@
 """Maintainers: turn a trained swab checkpoint into the shipped weights file.
 
     python tools/ship_swab.py runs/swab-distance/checkpoint.pt \
-        --log runs/swab-distance/metrics.jsonl --out python/kdfvote/pretrained/swab.pt
+        --log runs/swab-distance/metrics.jsonl [runs/swab-cycle2/metrics.jsonl ...] \
+        --out python/kdfvote/pretrained/swab.pt
 
 1. picks the distance vote's inlier threshold and limit (``--thresholds`` x ``--max-distances``)
    on the validation split (``SwabDataset.split("val")``, never the test seeds): the pair with
@@ -9,7 +10,8 @@
 2. measures the int8/float16 weights' accuracy on the same split (what users get);
 3. writes the weights (:func:`kdfvote.weights.save_weights`, int8) with those settings as the vote's
    defaults (``meta["vote"]``) and the training facts (``meta["trained"]``: steps, images, wall
-   time from the log, the command, the val accuracy).
+   time from the logs, summed over a first run and the cycles that went on from its weights, the
+   command, the val accuracy).
 """
 
 from __future__ import annotations
@@ -53,19 +55,25 @@ def val_accuracy(est, n: int) -> dict:
     }
 
 
-def log_facts(path: Path | None, batch_size: int) -> dict:
-    """Steps, final losses and the training time the JSONL log records (each row covers
-    ``window`` steps of ``batch_size`` images at ``images_per_s``)."""
-    if path is None or not path.exists():
+def log_facts(paths: list[Path] | None, batch_size: int) -> dict:
+    """Steps, final losses and the training time the JSONL logs record, summed over the runs
+    (one log per run, in order: a first run and the cycles that started from its weights).
+    Each row covers ``window`` steps of ``batch_size`` images at ``images_per_s``; a resumed run
+    logs again the steps since its checkpoint, so the last row of each step counts."""
+    runs = []
+    for path in paths or []:
+        if path.exists():
+            rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+            if rows:
+                runs.append(list({r["step"]: r for r in rows}.values()))
+    if not runs:
         return {}
-    rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
-    if not rows:
-        return {}
-    secs = sum(r["window"] * batch_size / max(r["images_per_s"], 1e-9) for r in rows)
+    secs = sum(r["window"] * batch_size / max(r["images_per_s"], 1e-9) for rs in runs for r in rs)
     return {
-        "steps": rows[-1]["step"],
-        "final_loss": rows[-1]["loss"],
-        "final_loss_kdf": rows[-1]["loss_kdf"],
+        "steps": sum(rs[-1]["step"] for rs in runs),
+        "steps_per_run": [rs[-1]["step"] for rs in runs],
+        "final_loss": runs[-1][-1]["loss"],
+        "final_loss_kdf": runs[-1][-1]["loss_kdf"],
         "train_hours_from_log": secs / 3600,
     }
 
@@ -74,7 +82,9 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("checkpoint")
     ap.add_argument("--out", required=True)
-    ap.add_argument("--log", type=Path, default=None)
+    ap.add_argument(
+        "--log", type=Path, nargs="+", default=None, help="the runs' metrics.jsonl, in order"
+    )
     ap.add_argument("--n", type=int, default=100, help="validation scenes")
     ap.add_argument("--thresholds", type=float, nargs="+", default=[0.4, 0.8, 1.5])
     ap.add_argument(
