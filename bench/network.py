@@ -18,7 +18,7 @@ In this process, on the same inputs:
 Median of ``--repeats`` timed runs after warm-up. Prints a table; writes
 bench/results/network.json and bench/results/network.png.
 
-    python bench/network.py [--repeats 7] [--threads 2] [--scenes 20]
+    python bench/network.py [--repeats 7] [--threads 2] [--scenes 20] [--swab NAME_OR_FILE]
 """
 
 from __future__ import annotations
@@ -96,6 +96,16 @@ def bench_train(nets: dict, repeats: int, batch: int = 8) -> dict:
     return out
 
 
+def _estimator(model: str, runtime: str):
+    """A shipped model by name, else a checkpoint or weights file."""
+    from kdfvote.pipeline import PoseEstimator
+    from kdfvote.weights import PRETRAINED
+
+    if model in PRETRAINED:
+        return PoseEstimator.pretrained(model, runtime=runtime)
+    return PoseEstimator.from_checkpoint(model, runtime=runtime)
+
+
 def bench_frame(repeats: int, model: str = "swab", scenes: int = 8) -> dict:
     """The shipped swab model's ``PoseEstimator.estimate`` on held-out toy scenes (the mean over
     the scenes of each scene's median time), with the default runtime (onnxruntime where it is
@@ -103,12 +113,11 @@ def bench_frame(repeats: int, model: str = "swab", scenes: int = 8) -> dict:
     import torchvision
 
     from kdfvote.data.toy import SwabDataset
-    from kdfvote.pipeline import PoseEstimator
 
     items = SwabDataset(scenes, seed=777, size=256).items(range(scenes))
     out = {}
     for runtime in ("auto", "torch"):
-        est = PoseEstimator.pretrained(model, runtime=runtime)
+        est = _estimator(model, runtime)
         times = [
             median_time(lambda it=it: est.estimate(it["image"], it["K"]), repeats, warmup=1)
             for it in items
@@ -156,6 +165,9 @@ def main(argv=None) -> int:
     p.add_argument("--repeats", type=int, default=7)
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--scenes", type=int, default=20)
+    p.add_argument(
+        "--swab", default="swab", help="the whole frame's swab model: a shipped name or a file"
+    )
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
@@ -165,8 +177,8 @@ def main(argv=None) -> int:
     }
     fwd = bench_forward(nets, args.repeats)
     train = bench_train(nets, args.repeats)
-    frame = bench_frame(args.repeats)
-    swab_arch = kdfvote.PoseEstimator.pretrained("swab", runtime="torch").model.backbone_name
+    frame = bench_frame(args.repeats, args.swab)
+    swab_arch = _estimator(args.swab, "torch").model.backbone_name
     stride = bench_stride(args.scenes)
     best = {n: max(v for k, v in train.items() if k.startswith(n)) for n in nets}
     fbest = {n: min(v for k, v in fwd.items() if k.startswith(n)) for n in nets}
@@ -181,7 +193,7 @@ def main(argv=None) -> int:
     print("train step 256x256, batch 8")
     for k, v in train.items():
         print(f"  {k:38s} {v:8.2f} images/s")
-    print(f"whole frame (the shipped swab model: {swab_arch})")
+    print(f"whole frame (swab model {args.swab}: {swab_arch})")
     for k, v in frame.items():
         if k != "frame":  # the default runtime's, printed under its name
             print(f"  {k:38s} {v * 1e3:8.1f} ms")

@@ -45,6 +45,18 @@ def test_shipped_file_is_compact_and_described(est):
     assert meta["trained"]["val"]["n"] >= 50
 
 
+def test_the_model_files_fit_the_budget():
+    """Issue 18: every shipped model's files (``.onnx`` + slim ``.pt``) come to 60 MB at most."""
+    from kdfvote.weights import PRETRAINED, PRETRAINED_KINDS
+
+    sizes = {
+        f"{n}{suffix}": Path(pretrained_path(n, kind)).stat().st_size
+        for n in PRETRAINED
+        for kind, suffix in PRETRAINED_KINDS.items()
+    }
+    assert sum(sizes.values()) <= 60e6, sizes
+
+
 def test_held_out_scenes(est):
     ds = SwabDataset(24, seed=909_090)
     worst = []

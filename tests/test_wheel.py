@@ -72,12 +72,14 @@ class TestWheel:
             "kdfvote/voting/reference.py",
             "kdfvote/voting/__init__.py",
             "kdfvote/geometry/__init__.py",
-            "kdfvote/pretrained/swab.pt",
-            "kdfvote/pretrained/swab.onnx",
         ):
             assert f in names, f
-        for f in ("swab.pt", "swab.onnx"):  # the shipped model's budget in the wheel, each form
-            assert zipfile.ZipFile(wheel).getinfo(f"kdfvote/pretrained/{f}").compress_size < 25e6
+        from kdfvote.weights import PRETRAINED
+
+        for name in PRETRAINED:  # each shipped model in both forms, each within its budget
+            for f in (f"{name}.pt", f"{name}.onnx"):
+                info = zipfile.ZipFile(wheel).getinfo(f"kdfvote/pretrained/{f}")
+                assert info.compress_size < 25e6, f
         assert any(n.startswith("kdfvote/_core") and n.endswith(".so") for n in names)
 
     def test_installs_and_votes_without_rust(self, wheel, tmp_path):
