@@ -25,7 +25,7 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     from kdfvote import viz
     from kdfvote.data.bop import BOPDataset
-    from kdfvote.evaluation.metrics import add_s
+    from kdfvote.evaluation.metrics import LMO_SYMMETRIC_IDS, add_s
     from kdfvote.pipeline import PoseEstimator
 
     ds = BOPDataset(args.root)
@@ -53,7 +53,7 @@ def main(argv=None) -> int:
             except ValueError:
                 continue
             img = viz.draw_outline(img, viz.silhouette(mesh, it["K"], pose.R, pose.t, 480, 640))
-            sym = bool(ds.symmetries(o)) if hasattr(ds, "symmetries") else False
+            sym = o in LMO_SYMMETRIC_IDS
             err = float(add_s(pose.R, pose.t, it["R"], it["t"], ds.model_points(o), symmetric=sym))
             good += err < 0.1 * ds.diameter(o)
         img = viz.draw_legend(img, [(viz.TRUTH, "truth"), (viz.ESTIMATE, "estimate", "outline")])

@@ -24,23 +24,16 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def training_facts(meta: dict, log: Path | None) -> dict:
-    rows = []
-    if log is not None and log.is_file():
-        rows = [json.loads(line) for line in log.read_text().splitlines() if line.strip()]
+    sys.path.insert(0, str(ROOT / "tools"))
+    from ship_swab import log_facts
+
     config = meta.get("config") or {}
-    images = config.get("batch_size", 0) * int(meta.get("step") or 0)
+    batch = int(config.get("batch_size", 0))
+    from_log = log_facts([log] if log is not None else None, batch)
     return {
         "steps": int(meta.get("step") or 0),
-        "images": images,
-        "wall_h": round(
-            sum(
-                r.get("window", 0) * config.get("batch_size", 0) / r["images_per_s"]
-                for r in rows
-                if r.get("images_per_s")
-            )
-            / 3600,
-            2,
-        ),  # fmt: skip
+        "images": batch * int(meta.get("step") or 0),
+        "wall_h": round(from_log.get("train_hours_from_log", 0.0), 2),
         "data": "renders of the eight LM-O meshes (models/) over 160 real photographs "
         "(shared/data/backgrounds), poses from stated ranges; no LM-O or LINEMOD frame",
         "distance_mm": config.get("distance"),

@@ -94,6 +94,7 @@ def summary(errors: dict) -> dict:
 def picture(shown: list, table: dict, mesh) -> np.ndarray:
     from kdfvote import viz
 
+    legend = [(viz.TRUTH, "truth", "fill"), (viz.ESTIMATE, "estimate", "outline")]
     panels = []
     for kind in BACKGROUNDS:
         for _, i, img, item, pose, err in (s for s in shown if s[0] == kind):
@@ -101,11 +102,11 @@ def picture(shown: list, table: dict, mesh) -> np.ndarray:
             out = viz.fill_silhouette(img, truth)
             if pose is not None:
                 out = viz.draw_pose(out, item["K"], pose.R, pose.t, mesh=mesh)
+            if not panels:
+                out = viz.draw_legend(out, legend)
             t = table[kind]
             title = f"{kind} ({100 * t['within_5px']:.0f}% <= 5 px), scene {i}: {err:.1f} px"
             panels.append(viz.titled(out, title))
-    legend = [(viz.TRUTH, "truth", "fill"), (viz.ESTIMATE, "estimate", "outline")]
-    panels[0] = np.vstack([panels[0][:22], viz.draw_legend(panels[0][22:], legend)])
     return viz.grid(panels, cols=len(panels) // len(BACKGROUNDS))
 
 

@@ -11,6 +11,7 @@ from typing import Any
 
 log = logging.getLogger("kdfvote.cli.predict")
 
+#: What a folder of frames may hold (sorted by name) and what ``--out`` may write a video as.
 FRAME_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
 VIDEO_CODECS = {".mp4": "mp4v", ".avi": "MJPG", ".mkv": "mp4v"}
 

@@ -44,8 +44,6 @@ EXTRAS: tuple[str, ...] = ()  # checked in run(): the model's runtime, OpenCV an
 
 log = logging.getLogger("kdfvote.cli.predict")
 
-#: What a folder of frames may hold (sorted by name) and what ``--out`` may write a video as.
-
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
