@@ -92,6 +92,43 @@ class TestSolveAxisPose:
             errs.append(np.abs(project(SWAB, K, Rs, ts) - uv).max())
         assert np.median(errs) < 0.6
 
+    @pytest.mark.parametrize("seed", range(4))
+    def test_refinement_jacobian_is_the_residuals_derivative(self, seed):
+        from kdfvote.geometry.axial import _axis_jacobian, _project_line, _tangent
+
+        rng = np.random.default_rng(seed)
+        c = np.array([rng.uniform(-0.3, 0.3), rng.uniform(-0.3, 0.3), rng.uniform(3, 8)])
+        a = rng.normal(size=3)
+        a /= np.linalg.norm(a)
+        s = np.array([-1.0, -0.35, 0.4, 0.95])
+        img = _project_line(c, a, s, K) + rng.normal(0, 2, (4, 2))
+        L = rng.normal(size=(4, 2, 2)) + 3 * np.eye(2)  # any whitening, not the identity
+
+        def residual(p):
+            an = a + p[3] * b1 + p[4] * b2
+            r = _project_line(c + p[:3], an / np.linalg.norm(an), s, K) - img
+            return np.einsum("nij,nj->ni", L, r).ravel()
+
+        b1, b2 = _tangent(a)
+        assert abs(b1 @ a) < 1e-12 and abs(b2 @ a) < 1e-12 and abs(b1 @ b2) < 1e-12
+        h = 1e-6
+        numeric = np.stack(
+            [(residual(h * e) - residual(-h * e)) / (2 * h) for e in np.eye(5)], axis=1
+        )
+        J = _axis_jacobian(c, a, b1, b2, s, K, L)
+        np.testing.assert_allclose(J, numeric, rtol=1e-5, atol=1e-4 * np.abs(numeric).max())
+
+    def test_refinement_lowers_the_reprojection_error(self):
+        rng = np.random.default_rng(11)
+        R, t = random_rotation(rng), np.array([10.0, -5.0, 320.0])
+        uv = project(SWAB, K, R, t) + rng.normal(0, 1.0, (4, 2))
+
+        def cost(refine):
+            Rs, ts = solve_axis_pose(SWAB, uv, K, refine=refine)
+            return float(np.sum((project(SWAB, K, Rs, ts) - uv) ** 2))
+
+        assert cost(True) < cost(False)
+
     def test_weights_drop_unusable_keypoints(self):
         R, t = random_rotation(np.random.default_rng(2)), np.array([0.0, 0.0, 300.0])
         uv = project(SWAB, K, R, t)

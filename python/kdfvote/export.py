@@ -359,7 +359,8 @@ class OnnxKDFNet:
             z = np.exp(z - z.max(axis=1, keepdims=True))
             mask = (z[:, o + 1] / z.sum(axis=1)).astype(np.float32)
         else:
-            mask = (1.0 / (1.0 + np.exp(-out["mask"][:, 0].astype(np.float64)))).astype(np.float32)
+            with np.errstate(over="ignore"):  # exp(-logit) = inf far outside: probability 0
+                mask = 1.0 / (1.0 + np.exp(-out["mask"][:, 0].astype(np.float32)))
         if self.field == "direction":
             v = out["direction"]
             n, _, h, w = v.shape

@@ -115,7 +115,9 @@ def decode(t: Any, r: float = DEFAULT_R) -> Any:
     r = _check_r(r)
     if _is_torch(t):
         return r * t.exp()
-    return (np.float32(r) * np.exp(np.asarray(t, dtype=np.float32))).astype(np.float32)
+    d = np.exp(np.asarray(t, dtype=np.float32))
+    d *= np.float32(r)  # in place: a frame's four fields are 1 MB
+    return d
 
 
 def radius_for_size(height: int, width: int) -> float:

@@ -281,6 +281,36 @@ def _project_line(c, a, s, K) -> np.ndarray:
     return x[:, :2] / x[:, 2:3]
 
 
+def _tangent(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two unit vectors perpendicular to ``a`` and each other: ``a``'s 2 degrees of freedom."""
+    # a x e_x or a x e_y, written out: np.cross costs ~0.1 ms a call, most of a refinement step
+    b1 = np.array([0.0, a[2], -a[1]]) if abs(a[0]) < 0.9 else np.array([-a[2], 0.0, a[0]])
+    b1 /= np.linalg.norm(b1)
+    b2 = np.array(
+        [a[1] * b1[2] - a[2] * b1[1], a[2] * b1[0] - a[0] * b1[2], a[0] * b1[1] - a[1] * b1[0]]
+    )
+    return b1, b2
+
+
+def _axis_jacobian(c, a, b1, b2, s, K, W) -> np.ndarray:
+    """d(whitened residual)/d(c, theta1, theta2) at (c, a), where a moves as
+    normalise(a + theta1 b1 + theta2 b2): (2N, 5), analytic.
+
+    A pixel ``p_k = (K_k . X) / (K_2 . X)`` of ``X = c + s a`` has ``dp_k/dX = (K_k - p_k K_2)
+    / (K_2 . X)``; ``dX/dc`` is the identity and ``dX/dtheta_j = s b_j``. (Forward differences,
+    five residual calls an iteration, were most of the swab frame's pose time.)
+    """
+    X = c[None] + s[:, None] * a[None]
+    x = X @ K.T
+    p = x[:, :2] / x[:, 2:3]
+    dp = (K[None, :2, :] - p[:, :, None] * K[None, 2:3, :]) / x[:, 2, None, None]  # (N, 2, 3)
+    J = np.concatenate(
+        [dp, (dp @ b1)[..., None] * s[:, None, None], (dp @ b2)[..., None] * s[:, None, None]],
+        axis=2,
+    )
+    return np.einsum("nij,njk->nik", W, J).reshape(-1, 5)
+
+
 def _refine_axis(c, a, s, img, K, W, iterations: int = 20):
     """Gauss-Newton (Levenberg-damped) on the whitened reprojection error over (c, a), |a| = 1."""
 
@@ -288,24 +318,11 @@ def _refine_axis(c, a, s, img, K, W, iterations: int = 20):
         r = _project_line(cc, aa, s, K) - img
         return np.einsum("nij,nj->ni", W, r).ravel()
 
-    def tangent(aa):  # two unit vectors perpendicular to a: a's 2 degrees of freedom
-        b1 = np.cross(aa, [1.0, 0, 0] if abs(aa[0]) < 0.9 else [0, 1.0, 0])
-        b1 /= np.linalg.norm(b1)
-        return b1, np.cross(aa, b1)
-
     r = residual(c, a)
     cost, lam = float(r @ r), 1e-3
     for _ in range(iterations):
-        b1, b2 = tangent(a)
-        J = np.empty((r.size, 5))
-        eps = 1e-6 * max(1.0, float(np.linalg.norm(c)))
-        for j in range(3):
-            d = np.zeros(3)
-            d[j] = eps
-            J[:, j] = (residual(c + d, a) - r) / eps
-        for j, b in enumerate((b1, b2)):
-            an = a + 1e-7 * b
-            J[:, 3 + j] = (residual(c, an / np.linalg.norm(an)) - r) / 1e-7
+        b1, b2 = _tangent(a)
+        J = _axis_jacobian(c, a, b1, b2, s, K, W)
         H, g = J.T @ J, J.T @ r
         improved = False
         for _ in range(10):
@@ -317,7 +334,8 @@ def _refine_axis(c, a, s, img, K, W, iterations: int = 20):
             cn_cost = float(rn @ rn)
             if np.isfinite(cn_cost) and cn_cost < cost and cn[2] > 0:
                 c, a, r = cn, an, rn
-                improved = cost - cn_cost > 1e-15 * max(cost, 1e-300)
+                # converged once a step gains under 1e-12 of the cost: far below a pixel
+                improved = cost - cn_cost > 1e-12 * max(cost, 1e-300)
                 cost, lam = cn_cost, max(lam / 10, 1e-12)
                 break
             lam *= 10
