@@ -13,7 +13,7 @@ The graph stores the weights losslessly compact (:func:`compact_initializers`): 
 float32 values are exactly float16 numbers is stored as float16, one whose values are exactly
 per-channel int8 times a scale (the shipped weights files' large tensors) as int8 and the scales,
 each followed by a Cast (and Mul) that onnxruntime folds into a float32 constant when it loads the
-model. The shipped swab model is 19 MB this way instead of 57 MB, with the same numbers.
+model. The resnet18 swab model was 19 MB this way instead of 57 MB, with the same numbers.
 Batch-norm layers stay separate in the file (their statistics are float16 numbers too);
 onnxruntime fuses them into the convolutions at load time.
 

@@ -49,7 +49,10 @@ INT8_MIN_ELEMENTS = 1_000_000
 #: for onnxruntime without torch); see docs/training.md. A new model is its two files and a line
 #: here.
 PRETRAINED = {
-    "swab": "the swab stick of the toy set (kdfvote.data.toy), distance fields, 256 x 256 scenes",
+    "swab": "the swab stick of the toy set (kdfvote.data.toy), distance fields, 256 x 256 "
+    "scenes, EfficientNet-Lite0 trained over flat, procedural and photographic backgrounds",
+    "swab-direction": "the swab model's direction-field twin (the same network, recipe and "
+    "steps; PVNet's vote), for Table I (kdfvote toy-table --fields trained)",
     "lmo": "the eight LM-O objects (BOP ids 1 5 6 8 9 10 11 12) in one EfficientNet-Lite0 "
     "network, 128 x 128 crops around a box (PoseEstimator(obj_id=...)), trained on renders of "
     "their meshes over real photographs only",

@@ -108,7 +108,7 @@ def onto_mask_axis(keypoints: Any, mask: Any) -> np.ndarray:
 
     Why: the distance fields of a symmetric silhouette are mirror-symmetric about that axis, so
     for a keypoint on the axis the vote sees two equally supported mirror images either side of
-    it, and lands on one. On the shipped swab model they sit 3.4 px off the axis (median); moved
+    it, and lands on one. On the resnet18 swab model they sat 3.4 px off the axis (median); moved
     onto it, the paper's Table I accuracy at 1 px goes from 47 to 93 % (docs/pipeline.md).
     """
     k = np.array(keypoints, dtype=np.float64)
