@@ -57,21 +57,26 @@ def test_the_model_files_fit_the_budget():
     assert sum(sizes.values()) <= 60e6, sizes
 
 
-def test_held_out_scenes(est):
-    ds = SwabDataset(24, seed=909_090)
+def _worst_errors(est, ds, background=None) -> np.ndarray:
+    """Each scene's largest reprojected keypoint error (inf where no pose), the pixels outside
+    the swab's mask set to ``background`` (an RGB triple) where given."""
     worst = []
     for item in ds:
+        img = item["image"]
+        if background is not None:
+            img = np.where(item["mask"][..., None], img, np.uint8(background))
         try:
-            pose = est.estimate(item["image"], item["K"])
+            pose = est.estimate(img, item["K"])
         except ValueError:
             worst.append(np.inf)
             continue
-        worst.append(
-            scene_errors(pose, item, ds.mesh.vertices, ds.keypoints_3d)[
-                "reprojected_keypoint_px_max"
-            ]
-        )
-    worst = np.asarray(worst)
+        errs = scene_errors(pose, item, ds.mesh.vertices, ds.keypoints_3d)
+        worst.append(errs["reprojected_keypoint_px_max"])
+    return np.asarray(worst)
+
+
+def test_held_out_scenes(est):
+    worst = _worst_errors(est, SwabDataset(24, seed=909_090))
     assert np.mean(worst < 5.0) >= 0.9, worst
     assert np.median(worst) < 2.0, worst
 
@@ -103,17 +108,7 @@ def test_it_has_not_learned_the_black(est):
     as well as over black (on these 12: 100 %, 1.60 and 1.53 px; black 92 %, 2.29 px)."""
     ds = SwabDataset(12, seed=919_191)
     for name, back in (("grey", (128, 128, 128)), ("colour", (200, 40, 160))):
-        worst = []
-        for item in ds:
-            img = np.where(item["mask"][..., None], item["image"], np.uint8(back))
-            try:
-                pose = est.estimate(img, item["K"])
-            except ValueError:
-                worst.append(np.inf)
-                continue
-            errs = scene_errors(pose, item, ds.mesh.vertices, ds.keypoints_3d)
-            worst.append(errs["reprojected_keypoint_px_max"])
-        w = np.asarray(worst)
+        w = _worst_errors(est, ds, back)
         assert np.mean(w < 5.0) >= 0.9 and np.median(w) < 2.0, (name, w)
 
 
@@ -126,14 +121,11 @@ def test_the_direction_twin_has_the_same_recipe(est):
     assert a["trained"]["steps"] == b["trained"]["steps"] == 5700
     keep = ("backbone", "batch_size", "lr", "input_size", "crop", "backgrounds", "seed")
     assert {k: a["config"][k] for k in keep} == {k: b["config"][k] for k in keep}
-    item = SwabDataset(1, seed=31_337)[0]
-    errs = scene_errors(twin.estimate(item["image"], item["K"]), item, *_mesh_and_keypoints())
+    ds = SwabDataset(1, seed=31_337)
+    item = ds[0]
+    pose = twin.estimate(item["image"], item["K"])
+    errs = scene_errors(pose, item, ds.mesh.vertices, ds.keypoints_3d)
     assert errs["proj_px"] < 5.0, errs
-
-
-def _mesh_and_keypoints():
-    ds = SwabDataset(1)
-    return ds.mesh.vertices, ds.keypoints_3d
 
 
 def test_demo_writes_pictures(tmp_path, capsys):

@@ -46,9 +46,7 @@ def estimator(model: str):
 
     if model in PRETRAINED:
         return PoseEstimator.pretrained(model)
-    from kdfvote.model import load_model
-
-    return PoseEstimator(load_model(model))
+    return PoseEstimator.from_checkpoint(model)
 
 
 def measure(est, ds, photos, seed: int, progress: bool = True) -> tuple[dict, list]:

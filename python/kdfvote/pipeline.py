@@ -573,7 +573,8 @@ class PoseEstimator:
 
     @classmethod
     def pretrained(cls, name: str = "swab", **kw: Any) -> PoseEstimator:
-        """A model shipped with the package (no download): ``"swab"``, the toy set's swab stick.
+        """A model shipped with the package (no download): ``"swab"`` (the toy set's swab stick),
+        ``"swab-direction"`` (its direction-field twin) or ``"lmo"`` (the eight LM-O objects).
 
         Each ships as a weights file and its ONNX export, the same numbers: with torch
         installed the estimator holds the torch network (:attr:`model`) and, at
