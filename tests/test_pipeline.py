@@ -47,3 +47,23 @@ class TestPoseFromFields:
         assert P.supported_keypoints(res, min_voters=300).sum() == 0
         with pytest.raises(ValueError, match="min_inliers"):
             P.supported_keypoints(res, min_inliers=-1)
+
+    def test_a_fit_behind_the_camera_is_refused(self, monkeypatch):
+        """Whatever the solver fits, a pose with a model keypoint at or behind the camera plane
+        is no view at all (the Lite0 swab model on uniform noise got one, with confidence 0.7):
+        an error naming how many keypoints and their depths, not a pose."""
+        obj, img, _, t = correspondences(self.K)
+        res = VoteResult(img, np.full(8, 100), np.full(8, 200), np.full(8, 0.9), None)
+        P = self._fake_vote(monkeypatch, res)
+
+        def fit_at(t_fit):
+            fitted = (np.eye(3), np.asarray(t_fit, float), np.ones(8, bool))
+            monkeypatch.setattr(P, "solve_pnp", lambda *a, **k: fitted)
+            return P.pose_from_fields(
+                np.zeros((8, 4, 4)), np.ones((4, 4)), self.K, obj, weighted=False
+            )
+
+        assert fit_at([0, 0, 1 - obj[:, 2].min()]).confidence == pytest.approx(0.9)  # 1 in front
+        for t_fit in ([0, 0, -obj[:, 2].min()], -t):  # the nearest keypoint at z = 0; mirrored
+            with pytest.raises(ValueError, match=r"keypoints at or behind the camera \(z = "):
+                fit_at(t_fit)

@@ -13,6 +13,8 @@ the default). Without that step: 67 % and 4.39 px here, 73 % and 4.25 px on seed
 
 from __future__ import annotations
 
+import re
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -198,44 +200,74 @@ def test_the_shipped_onnx_file_gives_the_torch_keypoints(est):
     assert PoseEstimator.from_checkpoint(pretrained_path("swab", "onnx")).field == "distance"
 
 
-def test_confidence_separates_good_poses_from_bad_inputs(est):
-    """Pose.confidence: high on held-out scenes; a blank image has no object pixel at all.
+NO_POSE = "no object pixel|keypoints were found|behind the camera"  # the estimate's refusals
+FAR = "pose: the object is at z"  # the depth warning
 
-    Not held any more: uniform noise. The resnet18 model gave it confidence < 0.3; the Lite0
-    model, trained over clutter, finds a small swab-like blob in it and votes it consistently
-    (confidence ~0.6, at a depth of a few mm, far outside the training range). The vote's
-    inlier ratio alone does not flag that; see the note of issue 18."""
-    good = [est.estimate(it["image"], it["K"]).confidence for it in SwabDataset(6, seed=707)]
-    assert min(good) > 0.5, good
+
+def _outcome(est, image, K) -> tuple[str, object, list[str]]:
+    """("refused", error, warnings) or ("pose", Pose, warnings): an estimate with every warning
+    it gave, however often said before."""
+    with warnings.catch_warnings(record=True) as said:
+        warnings.simplefilter("always")
+        try:
+            got: tuple[str, object] = ("pose", est.estimate(image, K))
+        except ValueError as e:
+            assert re.search(NO_POSE, str(e)), e
+            got = ("refused", e)
+    return (*got, [str(w.message) for w in said])
+
+
+def test_confidence_separates_good_poses_from_bad_inputs(est):
+    """Pose.confidence is high on held-out scenes; images without the object give no silent pose.
+
+    A blank image has no object pixel at all. Uniform noise: the Lite0 model, trained over
+    clutter, finds a small swab-like blob in it and votes it consistently (confidence 0.6-1.0).
+    The axis fit then mostly puts the stick half behind the lens, which is refused; otherwise
+    (3 of 40 images) it points at the camera from under 100 mm, far from the 300 mm of every
+    training scene, which warns (as do 7 % of held-out scenes, seen nearly end-on, whose
+    depth the axis fit leaves poorly fixed)."""
+    from kdfvote.pipeline import DEPTH_FACTOR
+
     with pytest.raises(ValueError, match="no object pixel"):
         est.estimate(np.full((256, 256, 3), 128, np.uint8), SwabDataset(1).K)
+    rng = np.random.default_rng(17)
+    outcomes = set()
+    for _ in range(8):
+        noise = rng.integers(0, 256, (256, 256, 3), dtype=np.uint8)
+        kind, _, said = _outcome(est, noise, SwabDataset(1).K)
+        assert kind == "refused" or any(FAR in m for m in said), said
+        outcomes.add(kind)
+    assert outcomes == {"refused", "pose"}  # both checks were reached
+    warned = 0
+    for it in SwabDataset(12, seed=707):  # held-out scenes: a depth warning only when far off
+        kind, pose, said = _outcome(est, it["image"], it["K"])
+        assert kind == "pose" and pose.confidence > 0.5, pose
+        far = not 300 / DEPTH_FACTOR <= pose.t[2] <= 300 * DEPTH_FACTOR
+        assert any(FAR in m for m in said) == far, (pose.t, said)
+        warned += far
+    assert warned <= 2
 
 
 def test_an_image_unlike_the_training_views_warns(est):
     """Issue 20: a 768 x 256 strip given to the 256^2 swab model silently returned t = 2.3 m.
-    Now it warns, once per size and camera, and the confidence says the pose is doubtful."""
+    Now the view warns, once per size and camera, and the estimate is refused (the fit puts the
+    stick behind the camera) or doubtful: a confidence under 0.5 or a depth far from training."""
     import cv2
-
-    from kdfvote.pipeline import UnlikeTrainingWarning
 
     item = SwabDataset(1, seed=808)[0]
     strip = cv2.resize(item["image"], (768, 256))
     K = item["K"].copy()
     K[0, 2] = 383.5
     fresh = PoseEstimator(est.model, runtime="torch")
-    with pytest.warns(UnlikeTrainingWarning, match="768 x 256"):
-        pose = fresh.estimate(strip, K)
-    assert pose.confidence < 0.5
-    import warnings
-
-    with warnings.catch_warnings():
-        warnings.simplefilter("error")
-        fresh.estimate(strip, K)  # said once for this size and camera
-        fresh.estimate(item["image"], item["K"])  # the training views: no warning
+    for first in (True, False):
+        kind, pose, said = _outcome(fresh, strip, K)
+        assert any("768 x 256" in m for m in said) == first, said  # said once
+        assert kind == "refused" or pose.confidence < 0.5 or any(FAR in m for m in said)
+    kind, _, said = _outcome(fresh, item["image"], item["K"])
+    assert kind == "pose" and not any("unlike" in m for m in said), said  # the training views
     K_far = item["K"].copy()
     K_far[0, 0] = K_far[1, 1] = 2000.0
-    with pytest.warns(UnlikeTrainingWarning, match="focal length"):
-        fresh.estimate(item["image"], K_far)
+    assert any("focal length" in m for m in _outcome(fresh, item["image"], K_far)[2])
 
 
 def test_no_progress_bar_text_among_the_report_lines(tmp_path, capsys):

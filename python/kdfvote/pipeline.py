@@ -28,6 +28,7 @@ log = logging.getLogger(__name__)
 RUNTIMES = ("auto", "torch", "onnxruntime")
 
 __all__ = [
+    "DEPTH_FACTOR",
     "VOTE_SETTINGS",
     "Pose",
     "PoseEstimator",
@@ -205,7 +206,11 @@ def pose_from_keypoints(
     ``mask`` (H, W), the voters' mask in the keypoints' pixels: with the axis solver and
     ``onto_axis`` (default), the keypoints are first moved onto the mask's symmetry axis
     (:func:`kdfvote.geometry.axial.onto_mask_axis`, when the mask is elongated), and
-    ``Pose.keypoints_2d`` holds them as the fit used them."""
+    ``Pose.keypoints_2d`` holds them as the fit used them.
+
+    Raises ``ValueError`` when too few keypoints are supported for the solver, and when the fit
+    puts a model keypoint at or behind the camera plane (no real view does; a hallucinated
+    object in clutter or noise does)."""
     kps3 = np.asarray(keypoints_3d, dtype=np.float64)
     solver = solver_for(kps3) if solver is None else solver
     if solver not in ("pnp", "axis"):
@@ -241,8 +246,27 @@ def pose_from_keypoints(
             return_inliers=True,
         )
         used[np.flatnonzero(used)] = fitted
+    _check_in_front(kps3, R, t)
     confidence = pose_confidence(res.inlier_ratio, used)
     return Pose(R, t, keypoints, res.inlier_ratio, res.covariance, used, solver, confidence)
+
+
+def _check_in_front(keypoints_3d: np.ndarray, R: np.ndarray, t: np.ndarray) -> None:
+    """Raise when the fitted pose puts a model keypoint at or behind the camera plane (z <= 0).
+
+    No real view does that, yet PnP and the axis solver fit one to any set of 2D points: a
+    network that hallucinates an object in clutter or noise gets a consistent vote, and a fit
+    with the object half behind the lens (the shipped swab model on uniform noise: z from -67
+    to 117 mm), so the vote's confidence alone would let it through."""
+    z = (np.asarray(keypoints_3d, np.float64) @ np.asarray(R).T + np.asarray(t).reshape(3))[:, 2]
+    behind = ~(z > 0)
+    if behind.any():
+        zs = ", ".join(f"{v:.1f}" for v in z[behind])
+        raise ValueError(
+            f"pose: the fit puts {int(behind.sum())} of {len(z)} keypoints at or behind the "
+            f"camera (z = {zs}): no such view exists; the image may not show the object, or "
+            "its fields are unusable"
+        )
 
 
 def pose_confidence(inlier_ratio: Any, used: Any) -> float:
@@ -282,7 +306,8 @@ VOTE_SETTINGS = {
 
 
 class UnlikeTrainingWarning(UserWarning):
-    """An image or camera far from what the network was trained on: its pose may be wrong."""
+    """An image or camera far from what the network was trained on, or a pose at a depth far
+    from its training scenes' (:data:`DEPTH_FACTOR`): the pose may be wrong."""
 
 
 def _check_bool(name: str, value: Any) -> bool:
@@ -367,6 +392,26 @@ def _training_view(meta: dict[str, Any]) -> tuple[tuple[int, int] | None, np.nda
     return None, None
 
 
+def _training_depths(meta: dict[str, Any]) -> tuple[float, float] | None:
+    """``(min, max)`` camera z of the object in the training scenes, where the metadata tells
+    (``config["distance"]``, or the toy set's fixed distance); None for what it does not."""
+    config = meta.get("config") or {}
+    if config.get("distance") is not None:
+        lo, hi = (float(d) for d in config["distance"])
+        return lo, hi
+    if config.get("dataset") == "toy":
+        from .data.toy import SwabDataset
+
+        d = SwabDataset(0).distance
+        return d, d
+    return None
+
+
+#: How far (as a factor) a pose's depth may be from the training depths before it warns: the
+#: object then appears at a scale the network never saw, as with a focal length 1.5x off.
+DEPTH_FACTOR = 1.5
+
+
 def unlike_training(
     shape: tuple[int, ...], K: np.ndarray, size: tuple[int, int] | None, K_train: Any
 ) -> list[str]:
@@ -421,7 +466,9 @@ class PoseEstimator:
       are the vote's defaults.
 
     Every setting is checked here, not at the first estimate. An image or camera far from the
-    training views (:func:`unlike_training`) gives an :class:`UnlikeTrainingWarning`.
+    training views (:func:`unlike_training`) gives an :class:`UnlikeTrainingWarning`, and so does
+    a pose more than :data:`DEPTH_FACTOR` off the training depths (where the metadata tells them).
+    A fit with a model keypoint at or behind the camera is refused (``ValueError``).
 
     Args:
         model: a :class:`kdfvote.model.KDFNet` or :class:`kdfvote.export.OnnxKDFNet`
@@ -536,6 +583,7 @@ class PoseEstimator:
             self.field, given, meta.get("vote"), self.max_distance, bool(weighted)
         )
         self._trained_on = _training_view(meta)
+        self._depths = _training_depths(meta)
         self._warned: set[tuple] = set()
 
     def _limit(self, max_distance: Any, meta: dict[str, Any]) -> float | None:
@@ -777,11 +825,31 @@ class PoseEstimator:
         pose = pose_from_keypoints(
             res, item["K"], self.keypoints_3d, solver=self.solver, mask=mask, **self.pose_kwargs
         )
+        self._check_depth(pose)
         if "crop" in item:
             A = np.asarray(item["crop"], dtype=np.float64)
             kp = (pose.keypoints_2d - A[:, 2]) / np.diag(A[:, :2])
             pose = replace(pose, keypoints_2d=kp)
         return pose
+
+    def _check_depth(self, pose: Pose) -> None:
+        """Warn when the pose's depth is more than :data:`DEPTH_FACTOR` off the training
+        depths: a hallucinated object in clutter or noise gets a consistent vote and a fit, but
+        rarely at a depth the network was trained at. (The shipped swab model's held-out scenes:
+        7 of 100 warn, sticks seen nearly end-on, keypoints within 7 px but z up to 3.9x off.)"""
+        if self._depths is None:
+            return
+        lo, hi = self._depths
+        z = float(pose.t[2])
+        if not lo / DEPTH_FACTOR <= z <= hi * DEPTH_FACTOR:
+            trained = f"{lo:.0f}" if lo == hi else f"{lo:.0f}-{hi:.0f}"
+            warnings.warn(
+                f"pose: the object is at z = {z:.0f}, the network was trained with it at "
+                f"{trained} (mm): the pose may be wrong (a false detection, a view unlike the "
+                "training scenes, or a long object seen end-on, whose depth is poorly fixed)",
+                UnlikeTrainingWarning,
+                stacklevel=4,
+            )
 
     __call__ = estimate
 
