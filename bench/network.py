@@ -15,7 +15,8 @@ In this process, on the same inputs:
   upsampled bilinearly as :class:`kdfvote.encoders.LightDecoder` does, voted over an object
   mask; the keypoint error they leave (px, median and max over scenes).
 
-Median of ``--repeats`` timed runs after warm-up. Prints a table; writes
+Median of ``--repeats`` timed runs after warm-up (the forwards: 3 x ``--repeats``, the networks
+in turn within each). Prints a table; writes
 bench/results/network.json and bench/results/network.png.
 
     python bench/network.py [--repeats 7] [--threads 2] [--scenes 20] [--swab NAME_OR_FILE]
@@ -57,9 +58,25 @@ def precisions() -> list[bool]:
     return [False, True] if cpu_bf16() else [False]
 
 
+def interleaved_medians(fns: dict, repeats: int, warmup: int = 2) -> dict:
+    """The median time of each function, run in turn within every repeat: a change in the
+    machine's load (another process, the CPU's clock) reaches every function alike, so their
+    ratios hold better than with one function's repeats after another's."""
+    for fn in fns.values():
+        for _ in range(warmup):
+            fn()
+    times: dict = {name: [] for name in fns}
+    for _ in range(repeats):
+        for name, fn in fns.items():
+            t0 = time.perf_counter()
+            fn()
+            times[name].append(time.perf_counter() - t0)
+    return {name: statistics.median(t) for name, t in times.items()}
+
+
 def bench_forward(nets: dict, repeats: int) -> dict:
     x = torch.rand(1, 3, 256, 256).contiguous(memory_format=torch.channels_last)
-    out = {}
+    fns = {}
     for name, net in nets.items():
         for bf16 in precisions():
 
@@ -67,8 +84,8 @@ def bench_forward(nets: dict, repeats: int) -> dict:
                 with torch.no_grad(), torch.autocast("cpu", torch.bfloat16, enabled=bf16):
                     net(x)
 
-            out[f"{name} {'bf16' if bf16 else 'fp32'}"] = median_time(fwd, repeats)
-    return out
+            fns[f"{name} {'bf16' if bf16 else 'fp32'}"] = fwd
+    return interleaved_medians(fns, 3 * repeats)
 
 
 def bench_train(nets: dict, repeats: int, batch: int = 8) -> dict:

@@ -15,10 +15,13 @@ from kdfvote.encoders import (  # noqa: E402
     CLASSIFIER_PREFIXES,
     EfficientNetLite0,
     _same_pad,
+    _SameConv,
     imagenet_weights,
     imagenet_weights_path,
 )
 from kdfvote.model import KDFNet, load_model  # noqa: E402
+
+F = torch.nn.functional
 
 
 class TestImageNetWeights:
@@ -63,6 +66,18 @@ class TestSamePadding:
     def test_tensorflow_same(self, kernel, stride, want):
         lo, hi, top, bottom = _same_pad(kernel, stride)
         assert (lo, hi) == want == (top, bottom)
+
+    @pytest.mark.parametrize("kernel,stride", [(3, 1), (5, 1), (3, 2), (5, 2), (1, 1)])
+    def test_the_same_numbers_as_an_explicit_pad(self, kernel, stride):
+        """Stride-1 convolutions pad inside the kernel, stride-2 ones through F.pad: either way
+        the output is a zero-padded input convolved without padding, as TensorFlow's "same"."""
+        torch.manual_seed(kernel + stride)
+        conv = _SameConv(6, 6, kernel, stride, groups=6)
+        x = torch.randn(2, 6, 32, 64)
+        want = F.conv2d(F.pad(x, _same_pad(kernel, stride)), conv.weight, stride=stride, groups=6)
+        with torch.no_grad():
+            torch.testing.assert_close(conv(x), want, rtol=1e-5, atol=1e-5)
+        assert conv(x).shape[-2:] == (32 // stride, 64 // stride)
 
     def test_strides(self):
         with torch.no_grad():

@@ -66,11 +66,17 @@ def _same_pad(kernel: int, stride: int) -> tuple[int, int, int, int]:
 
 
 class _SameConv(nn.Conv2d):
-    """Conv2d with TensorFlow's static "same" padding (ONNX-friendly: constant pads)."""
+    """Conv2d with TensorFlow's static "same" padding (ONNX-friendly: constant pads).
+
+    Symmetric padding (every stride-1 convolution) is the convolution's own, which pads inside
+    the kernel; only the stride-2 ones, padded more on the right and bottom, copy the input
+    through ``F.pad`` first (a full copy of a 32-1152 channel map per depthwise convolution)."""
 
     def __init__(self, cin: int, cout: int, kernel: int, stride: int = 1, groups: int = 1):
-        super().__init__(cin, cout, kernel, stride=stride, groups=groups, bias=False)
-        self._pad = _same_pad(kernel, stride)
+        lo, hi = _same_pad(kernel, stride)[:2]
+        own = lo if lo == hi else 0
+        super().__init__(cin, cout, kernel, stride=stride, padding=own, groups=groups, bias=False)
+        self._pad = (0, 0, 0, 0) if lo == hi else _same_pad(kernel, stride)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if any(self._pad):
