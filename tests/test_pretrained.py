@@ -59,19 +59,31 @@ def test_the_model_files_fit_the_budget():
     assert sum(sizes.values()) <= 60e6, sizes
 
 
-def _worst_errors(est, ds, background=None) -> np.ndarray:
+def _worst_errors(est, ds, background=None, zoom=1.0, roi=False) -> np.ndarray:
     """Each scene's largest reprojected keypoint error (inf where no pose), the pixels outside
-    the swab's mask set to ``background`` (an RGB triple) where given."""
+    the swab's mask set to ``background`` (an RGB triple) where given; ``zoom``: seen through
+    another lens (the image resized by it, K scaled with it; errors back in the scene's pixels),
+    ``roi``: with the swab's box as the detection."""
+    import cv2
+
     worst = []
     for item in ds:
-        img = item["image"]
+        img, K = item["image"], item["K"]
         if background is not None:
             img = np.where(item["mask"][..., None], img, np.uint8(background))
+        if zoom != 1.0:
+            side = round(img.shape[0] * zoom)
+            img, K = cv2.resize(img, (side, side)), np.diag([zoom, zoom, 1.0]) @ K
+        box = None
+        if roi:
+            ys, xs = np.nonzero(item["mask"])
+            box = np.array([xs.min(), ys.min(), np.ptp(xs) + 1, np.ptp(ys) + 1]) * zoom
         try:
-            pose = est.estimate(img, item["K"])
+            pose = est.estimate(img, K, roi=box)
         except ValueError:
             worst.append(np.inf)
             continue
+        pose.keypoints_2d[:] /= zoom  # the scene's pixels, as its truth
         errs = scene_errors(pose, item, ds.mesh.vertices, ds.keypoints_3d)
         worst.append(errs["reprojected_keypoint_px_max"])
     return np.asarray(worst)
@@ -81,6 +93,23 @@ def test_held_out_scenes(est):
     worst = _worst_errors(est, SwabDataset(24, seed=909_090))
     assert np.mean(worst < 5.0) >= 0.9, worst
     assert np.median(worst) < 2.0, worst
+
+
+def test_another_focal_length_is_rescaled_to_the_training_one(est):
+    """A native-scale network sees the object at the size it was trained at, whatever the lens:
+    the image seen through a 0.8x or 1.4x focal length is resized back (``rescale``, the
+    default). As is, the swab model then gets 42 % of these scenes within 5 px (median 5.5 and
+    6.3 px); rescaled 92 % (1.7, 1.6 px), as at its own focal length."""
+    ds = SwabDataset(12, seed=919_191)
+    as_is = PoseEstimator.pretrained("swab", rescale=False)
+    for zoom in (0.8, 1.4):
+        ours, theirs = _worst_errors(est, ds, zoom=zoom), _worst_errors(as_is, ds, zoom=zoom)
+        assert np.mean(ours < 5.0) >= 0.8 and np.median(ours) < 2.5, (zoom, ours)
+        assert np.median(theirs) > np.median(ours) + 1.0, (zoom, theirs, ours)
+    boxed = _worst_errors(est, ds, zoom=1.4, roi=True)  # a window around a detection
+    assert np.mean(boxed < 5.0) >= 0.8 and np.median(boxed) < 2.5, boxed
+    with pytest.raises(TypeError, match="rescale"):
+        PoseEstimator.pretrained("swab", rescale="yes")
 
 
 def test_keypoints_moved_onto_the_mask_axis_halve_the_error(est):

@@ -11,6 +11,11 @@ random saturated colour per scene, a window of one of the photographs in ``--pho
 photographs the model was not trained over). A scene counts when every keypoint reprojected
 with the estimated pose lies within 5 px of the truth (the swab bar: >= 90 % of scenes, median
 < 2 px). Writes the table as JSON and a picture: truth filled, estimate outlined.
+
+``--conditions PNG`` also poses every scene over its photograph as a user's camera might show
+it (:data:`CONDITIONS`): darker and brighter, sensor noise, strong JPEG, a larger image with the
+swab off-centre, and another focal length (the image resized, K scaled with it); errors in that
+image's own pixels. Its table joins the JSON, its picture goes to PNG.
 """
 
 from __future__ import annotations
@@ -23,6 +28,8 @@ from pathlib import Path
 import numpy as np
 
 BACKGROUNDS = ("black", "grey", "coloured", "photo")
+#: What a user's camera changes, applied to the scene over its photograph (``condition``).
+CONDITIONS = ("darker x0.5", "brighter x1.6", "noise sd 12", "jpeg q20", "384x320", "zoom 1.25")
 
 
 def background(kind: str, rng: np.random.Generator, size: int, photos) -> np.ndarray:
@@ -38,6 +45,34 @@ def background(kind: str, rng: np.random.Generator, size: int, photos) -> np.nda
         rgb = cv2.cvtColor(hsv.astype(np.uint8), cv2.COLOR_HSV2RGB)[0, 0]
         return np.broadcast_to(rgb, (size, size, 3)).copy()
     return photos.sample(rng, size, size)
+
+
+def condition(kind: str, img: np.ndarray, K: np.ndarray, rng, photos):
+    """``(image, K)``: the 256 x 256 scene ``img`` seen with ``K``, changed as ``kind`` says."""
+    import cv2
+
+    f = img.astype(np.float32)
+    if kind == "darker x0.5":
+        return (f * 0.5).astype(np.uint8), K
+    if kind == "brighter x1.6":
+        return np.clip(f * 1.6, 0, 255).astype(np.uint8), K
+    if kind == "noise sd 12":
+        return np.clip(f + rng.normal(0, 12, img.shape), 0, 255).astype(np.uint8), K
+    if kind == "jpeg q20":
+        ok, buf = cv2.imencode(".jpg", img[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, 20])
+        return cv2.imdecode(buf, cv2.IMREAD_COLOR)[..., ::-1].copy(), K
+    if kind == "384x320":  # the scene inside a larger photograph, off-centre
+        canvas = photos.sample(rng, 384, 320)
+        x, y = int(rng.integers(0, 384 - 256 + 1)), int(rng.integers(0, 320 - 256 + 1))
+        canvas[y : y + 256, x : x + 256] = img
+        K2 = K.copy()
+        K2[0, 2] += x
+        K2[1, 2] += y
+        return canvas, K2
+    if kind == "zoom 1.25":  # a longer lens: the image and K scaled by 1.25
+        S = np.diag([1.25, 1.25, 1.0])
+        return cv2.resize(img, (320, 320), interpolation=cv2.INTER_LINEAR), S @ K
+    raise ValueError(f"kind: expected one of {CONDITIONS}, got {kind!r}")
 
 
 def estimator(model: str):
@@ -77,6 +112,39 @@ def measure(est, ds, photos, seed: int, progress: bool = True) -> tuple[dict, li
     return errors, shown
 
 
+def measure_conditions(est, ds, photos, seed: int, progress: bool = True) -> tuple[dict, list]:
+    """Per :data:`CONDITIONS` row: the scenes' largest reprojected keypoint errors over their
+    photograph (the same one as ``measure``'s), in the changed image's pixels; and the first
+    scenes (for the picture)."""
+    from tqdm import tqdm
+
+    from kdfvote.cli.demo_swab import scene_errors
+    from kdfvote.geometry import project
+
+    errors: dict[str, list[float]] = {k: [] for k in CONDITIONS}
+    shown = []
+    for item in tqdm(ds, total=len(ds), desc="conditions", disable=not progress):
+        i = int(item["index"])
+        rng = np.random.default_rng([seed, i, BACKGROUNDS.index("photo")])
+        scene = np.where(item["mask"][..., None], item["image"], photos.sample(rng, 256, 256))
+        for kind in CONDITIONS:
+            rng = np.random.default_rng([seed, i, len(BACKGROUNDS) + CONDITIONS.index(kind)])
+            img, K = condition(kind, scene, item["K"], rng, photos)
+            kp = project(ds.keypoints_3d, K, item["R"], item["t"])  # the truth in this image
+            seen = {**item, "K": K, "keypoints_2d": kp}
+            try:
+                pose = est.estimate(img, K)
+            except ValueError:
+                pose, err = None, np.inf
+            else:
+                err = scene_errors(pose, seen, ds.mesh.vertices, ds.keypoints_3d)
+                err = err["reprojected_keypoint_px_max"]
+            errors[kind].append(float(err))
+            if i < 4:
+                shown.append((kind, i, img, seen, pose, err))
+    return errors, shown
+
+
 def summary(errors: dict) -> dict:
     out = {}
     for kind, errs in errors.items():
@@ -89,12 +157,14 @@ def summary(errors: dict) -> dict:
     return out
 
 
-def picture(shown: list, table: dict, mesh) -> np.ndarray:
+def picture(shown: list, table: dict, mesh, kinds=BACKGROUNDS) -> np.ndarray:
+    import cv2
+
     from kdfvote import viz
 
     legend = [(viz.TRUTH, "truth", "fill"), (viz.ESTIMATE, "estimate", "outline")]
     panels = []
-    for kind in BACKGROUNDS:
+    for kind in kinds:
         for _, i, img, item, pose, err in (s for s in shown if s[0] == kind):
             truth = viz.silhouette(mesh, item["K"], item["R"], item["t"], *img.shape[:2])
             out = viz.fill_silhouette(img, truth)
@@ -104,8 +174,15 @@ def picture(shown: list, table: dict, mesh) -> np.ndarray:
                 out = viz.draw_legend(out, legend)
             t = table[kind]
             title = f"{kind} ({100 * t['within_5px']:.0f}% <= 5 px), scene {i}: {err:.1f} px"
+            if out.shape[:2] != (256, 256):  # one panel size in the grid; the title says the rest
+                h, w = out.shape[:2]
+                k = 256 / max(h, w)
+                out = cv2.resize(out, (round(w * k), round(h * k)), interpolation=cv2.INTER_AREA)
+                out = cv2.copyMakeBorder(
+                    out, 0, 256 - out.shape[0], 0, 256 - out.shape[1], cv2.BORDER_CONSTANT
+                )
             panels.append(viz.titled(out, title))
-    return viz.grid(panels, cols=len(panels) // len(BACKGROUNDS))
+    return viz.grid(panels, cols=len(panels) // len(kinds))
 
 
 def main(argv=None) -> int:
@@ -116,6 +193,7 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=4242, help="the scenes' seed (not train/val)")
     ap.add_argument("--out", type=Path, default=None, help="JSON table")
     ap.add_argument("--png", type=Path, default=None, help="picture")
+    ap.add_argument("--conditions", type=Path, default=None, help="lighting/camera picture")
     args = ap.parse_args(argv)
 
     from kdfvote._io import atomic_write
@@ -133,12 +211,23 @@ def main(argv=None) -> int:
         print(f"{kind:9s} {100 * row['within_5px']:5.1f} % within 5 px, "
               f"median {row['median_max_px']:.2f} px")  # fmt: skip
     result = {"model": args.model, "seed": args.seed, "photos": str(args.photos), "table": table}
+    if args.conditions is not None:
+        c_errors, c_shown = measure_conditions(est, ds, photos, args.seed)
+        result["conditions"] = summary(c_errors)
+        for kind, row in result["conditions"].items():
+            print(f"photo, {kind:14s} {100 * row['within_5px']:5.1f} % within 5 px, "
+                  f"median {row['median_max_px']:.2f} px")  # fmt: skip
     if args.out is not None:
         atomic_write(args.out, json.dumps(result, indent=1) + "\n")
     if args.png is not None:
         from kdfvote import viz
 
         viz.save_png(args.png, picture(shown, table, ds.mesh))
+    if args.conditions is not None:
+        from kdfvote import viz
+
+        pic = picture(c_shown, result["conditions"], ds.mesh, CONDITIONS)
+        viz.save_png(args.conditions, pic)
     return 0
 
 

@@ -480,6 +480,12 @@ class PoseEstimator:
             the estimator of another one on the same network.
         input_size: (H, W) to crop and resize to (default: from the checkpoint; None with
             ``crop="window"``).
+        rescale: for a network trained on native-scale windows, resize the image (or the
+            window around ``roi``) by the training camera's focal length over ``K``'s, so the
+            object appears at the scale it was trained at; the fields, the vote and the pose
+            are in that view, the keypoints mapped back. A distance network measures in pixels:
+            another lens otherwise shows it sizes it never saw. Where the metadata gives the
+            training K; focal lengths within 2 % are not resampled. False: the image as it is.
         mask_threshold: mask probability in [0, 1) above which a pixel votes.
         max_distance: the distance vote's limit in pixels; default the one tuned for the
             network on its validation split (``meta["vote"]``), else the limit it was trained
@@ -515,6 +521,7 @@ class PoseEstimator:
         keypoints_3d=None,
         *,
         input_size=_FROM_MODEL,
+        rescale: bool = True,
         mask_threshold: float = 0.5,
         max_distance=_FROM_MODEL,
         r: float | None = None,
@@ -558,6 +565,7 @@ class PoseEstimator:
         if input_size is _FROM_MODEL:
             input_size = None if self.crop == "window" else meta.get("input_size")
         self.input_size = tuple(int(v) for v in input_size) if input_size else None
+        self.rescale = _check_bool("rescale", rescale)
         self.max_distance = self._limit(max_distance, meta)
         self.r = None if r is None else float(r)
         self.bf16 = bf16
@@ -707,18 +715,31 @@ class PoseEstimator:
                 scale_range=(1.3, 1.3),
                 jitter=0.0,
             )
+        s = self._scale_to_training(item["K"])
         if roi is not None:  # native scale: a window around the box, 30 % larger, mult. of 32
             x, y, bw, bh = (float(v) for v in np.ravel(roi)[:4])
-            side = int(np.ceil(max(bw, bh) * 1.3 / 32.0) * 32)
+            side = int(np.ceil(max(bw, bh) * s * 1.3 / 32.0) * 32)
             cx, cy = x + bw / 2.0, y + bh / 2.0
             A = np.array(
                 [
-                    [1.0, 0.0, np.round((side - 1) / 2.0 - cx)],
-                    [0.0, 1.0, np.round((side - 1) / 2.0 - cy)],
+                    [s, 0.0, np.round((side - 1) / 2.0 - s * cx)],
+                    [0.0, s, np.round((side - 1) / 2.0 - s * cy)],
                 ]
             )
             return warp_item(item, A, side)
+        if s != 1.0:  # the whole image at the training camera's pixel scale
+            A = np.array([[s, 0.0, 0.0], [0.0, s, 0.0]])
+            return warp_item(item, A, (max(32, round(w * s)), max(32, round(h * s))))
         return item
+
+    def _scale_to_training(self, K: np.ndarray) -> float:
+        """The factor that brings ``K``'s focal length to the training camera's (``rescale``),
+        1.0 where it is within 2 %, unknown, or ``rescale`` is off."""
+        K_train = self._trained_on[1]
+        if not self.rescale or K_train is None:
+            return 1.0
+        s = float(np.sqrt(K_train[0, 0] * K_train[1, 1] / abs(K[0, 0] * K[1, 1])))
+        return 1.0 if abs(s - 1.0) <= 0.02 else s
 
     def predict(self, image: np.ndarray, K: np.ndarray, *, roi=None) -> tuple[Any, dict]:
         """The network's fields for ``image`` and the (possibly cropped) item they are in."""
