@@ -124,9 +124,10 @@ def test_a_bad_source_writes_nothing(scenes, clip, tmp_path, capsys):
 
 def test_an_image_unlike_the_training_views_is_one_warning_line(scenes, tmp_path, capsys):
     """The 768 x 256 strip of issue 20: a plain warning line on stderr (not Python's warning
-    format), the pose still written, with its confidence. (The resnet18 model gave it < 0.5;
-    the Lite0 model, trained over clutter, votes the stretched stick consistently, 0.72: the
-    warning is what flags it.)"""
+    format), and an entry for it: the pose with its confidence, or the refusal. (The resnet18
+    model gave it confidence < 0.5; the Lite0 model votes the stretched stick consistently and
+    its axis fit puts the stick behind the camera, which is refused, exit status 1; or far
+    from the training depth, which warns.)"""
     strip = tmp_path / "strip.png"
     cv2.imwrite(
         str(strip), cv2.resize(cv2.cvtColor(scenes[0]["image"], cv2.COLOR_RGB2BGR), (768, 256))
@@ -140,13 +141,15 @@ def test_an_image_unlike_the_training_views_is_one_warning_line(scenes, tmp_path
         "--out",
         str(tmp_path / "p"),
     ]
-    assert main([*argv, "--no-progress"]) == 0
+    status = main([*argv, "--no-progress"])
     err = capsys.readouterr().err
-    (line,) = [ln for ln in err.splitlines() if "unlike" in ln]
-    assert (
-        line.startswith("warning: image: unlike the network's training views")
-        and "768 x 256" in line
-    )
+    (line,) = [ln for ln in err.splitlines() if "training views" in ln]
+    assert line.startswith("warning: image: unlike the network's training views"), line
+    assert "768 x 256" in line
     assert "UserWarning" not in err and "warnings.warn" not in err
     (entry,) = json.loads((tmp_path / "p" / "poses.json").read_text()).values()
-    assert 0 <= entry["confidence"] <= 1
+    if status == 0:  # then its depth, far from the training scenes', says so too
+        assert 0 <= entry["confidence"] <= 1
+        assert any(ln.startswith("warning: pose: the object is at z") for ln in err.splitlines())
+    else:
+        assert status == 1 and "behind the camera" in entry["error"], entry
