@@ -140,7 +140,7 @@ def measure_conditions(est, ds, photos, seed: int, progress: bool = True) -> tup
                 err = scene_errors(pose, seen, ds.mesh.vertices, ds.keypoints_3d)
                 err = err["reprojected_keypoint_px_max"]
             errors[kind].append(float(err))
-            if i < 4:
+            if i < 2:  # two scenes a row: the noisy and JPEG panels make a large PNG
                 shown.append((kind, i, img, seen, pose, err))
     return errors, shown
 

@@ -458,7 +458,7 @@ class PoseEstimator:
       sees the whole image (or a window around ``roi``) at its own scale;
     - a distance network's winners are refined on log-distance residuals (``refine="log"`` in
       :func:`kdfvote.vote`): it regresses t = ln(D / r), so its errors are alike in t and grow
-      with the distance in pixels (the shipped swab model on its val split: 97 % of scenes
+      with the distance in pixels (the resnet18 swab model on its val split: 97 % of scenes
       within 5 px, median 1.75 px, against 91 % and 2.43 px refined in pixels);
     - collinear keypoints (an object with a symmetry axis) use the axis solver, after the
       keypoints are moved onto the predicted mask's symmetry axis (``onto_axis``);
@@ -857,7 +857,7 @@ class PoseEstimator:
         """Warn when the pose's depth is more than :data:`DEPTH_FACTOR` off the training
         depths: a hallucinated object in clutter or noise gets a consistent vote and a fit, but
         rarely at a depth the network was trained at. (The shipped swab model's held-out scenes:
-        7 of 100 warn, sticks seen nearly end-on, keypoints within 7 px but z up to 3.9x off.)"""
+        7 of 100 warn, sticks seen nearly end-on, keypoints within 8 px but z up to 3.7x off.)"""
         if self._depths is None:
             return
         lo, hi = self._depths
