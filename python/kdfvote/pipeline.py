@@ -256,8 +256,8 @@ def _check_in_front(keypoints_3d: np.ndarray, R: np.ndarray, t: np.ndarray) -> N
 
     No real view does that, yet PnP and the axis solver fit one to any set of 2D points: a
     network that hallucinates an object in clutter or noise gets a consistent vote, and a fit
-    with the object half behind the lens (the shipped swab model on uniform noise: z from -67
-    to 117 mm), so the vote's confidence alone would let it through."""
+    with the object half behind the lens (the 5700-step Lite0 swab model on uniform noise: z
+    from -67 to 117 mm), so the vote's confidence alone would let it through."""
     z = (np.asarray(keypoints_3d, np.float64) @ np.asarray(R).T + np.asarray(t).reshape(3))[:, 2]
     behind = ~(z > 0)
     if behind.any():
@@ -455,7 +455,8 @@ class PoseEstimator:
     - the voters are the pixels of the *predicted* mask (as the paper does);
     - a network trained on object crops (``crop="object"``) sees the image cropped around ``roi``
       and resized to its input size; one trained on native-scale windows (``crop="window"``)
-      sees the whole image (or a window around ``roi``) at its own scale;
+      sees the whole image (or a window around ``roi``) at the training camera's pixel scale
+      (``rescale``);
     - a distance network's winners are refined on log-distance residuals (``refine="log"`` in
       :func:`kdfvote.vote`): it regresses t = ln(D / r), so its errors are alike in t and grow
       with the distance in pixels (the resnet18 swab model on its val split: 97 % of scenes
