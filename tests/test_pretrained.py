@@ -62,7 +62,8 @@ def test_the_model_files_fit_the_budget():
 def _worst_errors(est, ds, background=None, zoom=1.0, roi=False) -> np.ndarray:
     """Each scene's largest reprojected keypoint error (inf where no pose), the pixels outside
     the swab's mask set to ``background`` (an RGB triple) where given; ``zoom``: seen through
-    another lens (the image resized by it, K scaled with it; errors back in the scene's pixels),
+    another lens (the image resized by it, K scaled with it; the pose, one camera frame either
+    way, reprojected into the scene's pixels),
     ``roi``: with the swab's box as the detection."""
     import cv2
 
@@ -83,7 +84,6 @@ def _worst_errors(est, ds, background=None, zoom=1.0, roi=False) -> np.ndarray:
         except ValueError:
             worst.append(np.inf)
             continue
-        pose.keypoints_2d[:] /= zoom  # the scene's pixels, as its truth
         errs = scene_errors(pose, item, ds.mesh.vertices, ds.keypoints_3d)
         worst.append(errs["reprojected_keypoint_px_max"])
     return np.asarray(worst)
@@ -98,8 +98,8 @@ def test_held_out_scenes(est):
 def test_another_focal_length_is_rescaled_to_the_training_one(est):
     """A native-scale network sees the object at the size it was trained at, whatever the lens:
     the image seen through a 0.8x or 1.4x focal length is resized back (``rescale``, the
-    default). As is, the swab model then gets 42 % of these scenes within 5 px (median 5.5 and
-    6.3 px); rescaled 92 % (1.7, 1.6 px), as at its own focal length."""
+    default). As is, the swab model then gets 33 % / 50 % of these scenes within 5 px (median
+    6.4 and 5.1 px); rescaled 92 % / 100 % (1.9, 1.8 px), as at its own focal length."""
     ds = SwabDataset(12, seed=919_191)
     as_is = PoseEstimator.pretrained("swab", rescale=False)
     for zoom in (0.8, 1.4):

@@ -60,6 +60,8 @@ def condition(kind: str, img: np.ndarray, K: np.ndarray, rng, photos):
         return np.clip(f + rng.normal(0, 12, img.shape), 0, 255).astype(np.uint8), K
     if kind == "jpeg q20":
         ok, buf = cv2.imencode(".jpg", img[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, 20])
+        if not ok:
+            raise RuntimeError("OpenCV could not encode a JPEG")
         return cv2.imdecode(buf, cv2.IMREAD_COLOR)[..., ::-1].copy(), K
     if kind == "384x320":  # the scene inside a larger photograph, off-centre
         canvas = photos.sample(rng, 384, 320)
@@ -84,29 +86,38 @@ def estimator(model: str):
     return PoseEstimator.from_checkpoint(model)
 
 
+def over(kind: str, item: dict, ds, photos, seed: int) -> np.ndarray:
+    """Scene ``item``'s swab over a ``kind`` background, the same one for every call."""
+    rng = np.random.default_rng([seed, int(item["index"]), BACKGROUNDS.index(kind)])
+    return np.where(item["mask"][..., None], item["image"], background(kind, rng, ds.size, photos))
+
+
+def worst_error(est, img: np.ndarray, item: dict, ds) -> tuple[object, float]:
+    """``(pose, largest reprojected keypoint error)`` of ``img`` seen as ``item`` says (its K
+    and true keypoints); ``(None, inf)`` where no pose comes (the scene counts as wrong)."""
+    from kdfvote.cli.demo_swab import scene_errors
+
+    try:
+        pose = est.estimate(img, item["K"])
+    except ValueError:
+        return None, np.inf
+    err = scene_errors(pose, item, ds.mesh.vertices, ds.keypoints_3d)
+    return pose, float(err["reprojected_keypoint_px_max"])
+
+
 def measure(est, ds, photos, seed: int, progress: bool = True) -> tuple[dict, list]:
     """Per background: the scenes' largest reprojected keypoint errors; and the first scenes'
     composites with their poses (for the picture)."""
     from tqdm import tqdm
 
-    from kdfvote.cli.demo_swab import scene_errors
-
     errors: dict[str, list[float]] = {k: [] for k in BACKGROUNDS}
     shown = []
     for item in tqdm(ds, total=len(ds), desc="scenes", disable=not progress):
         i = int(item["index"])
-        m = item["mask"][..., None]
         for kind in BACKGROUNDS:
-            rng = np.random.default_rng([seed, i, BACKGROUNDS.index(kind)])
-            img = np.where(m, item["image"], background(kind, rng, ds.size, photos))
-            try:
-                pose = est.estimate(img, item["K"])
-            except ValueError:  # no pose: the scene counts as wrong
-                pose, err = None, np.inf
-            else:
-                err = scene_errors(pose, item, ds.mesh.vertices, ds.keypoints_3d)
-                err = err["reprojected_keypoint_px_max"]
-            errors[kind].append(float(err))
+            img = over(kind, item, ds, photos, seed)
+            pose, err = worst_error(est, img, item, ds)
+            errors[kind].append(err)
             if i < 4:
                 shown.append((kind, i, img, item, pose, err))
     return errors, shown
@@ -118,28 +129,20 @@ def measure_conditions(est, ds, photos, seed: int, progress: bool = True) -> tup
     scenes (for the picture)."""
     from tqdm import tqdm
 
-    from kdfvote.cli.demo_swab import scene_errors
     from kdfvote.geometry import project
 
     errors: dict[str, list[float]] = {k: [] for k in CONDITIONS}
     shown = []
     for item in tqdm(ds, total=len(ds), desc="conditions", disable=not progress):
         i = int(item["index"])
-        rng = np.random.default_rng([seed, i, BACKGROUNDS.index("photo")])
-        scene = np.where(item["mask"][..., None], item["image"], photos.sample(rng, 256, 256))
+        scene = over("photo", item, ds, photos, seed)
         for kind in CONDITIONS:
             rng = np.random.default_rng([seed, i, len(BACKGROUNDS) + CONDITIONS.index(kind)])
             img, K = condition(kind, scene, item["K"], rng, photos)
             kp = project(ds.keypoints_3d, K, item["R"], item["t"])  # the truth in this image
             seen = {**item, "K": K, "keypoints_2d": kp}
-            try:
-                pose = est.estimate(img, K)
-            except ValueError:
-                pose, err = None, np.inf
-            else:
-                err = scene_errors(pose, seen, ds.mesh.vertices, ds.keypoints_3d)
-                err = err["reprojected_keypoint_px_max"]
-            errors[kind].append(float(err))
+            pose, err = worst_error(est, img, seen, ds)
+            errors[kind].append(err)
             if i < 2:  # two scenes a row: the noisy and JPEG panels make a large PNG
                 shown.append((kind, i, img, seen, pose, err))
     return errors, shown
@@ -219,13 +222,11 @@ def main(argv=None) -> int:
                   f"median {row['median_max_px']:.2f} px")  # fmt: skip
     if args.out is not None:
         atomic_write(args.out, json.dumps(result, indent=1) + "\n")
-    if args.png is not None:
-        from kdfvote import viz
+    from kdfvote import viz
 
+    if args.png is not None:
         viz.save_png(args.png, picture(shown, table, ds.mesh))
     if args.conditions is not None:
-        from kdfvote import viz
-
         pic = picture(c_shown, result["conditions"], ds.mesh, CONDITIONS)
         viz.save_png(args.conditions, pic)
     return 0

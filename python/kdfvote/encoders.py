@@ -73,10 +73,10 @@ class _SameConv(nn.Conv2d):
     through ``F.pad`` first (a full copy of a 32-1152 channel map per depthwise convolution)."""
 
     def __init__(self, cin: int, cout: int, kernel: int, stride: int = 1, groups: int = 1):
-        lo, hi = _same_pad(kernel, stride)[:2]
-        own = lo if lo == hi else 0
+        pad = _same_pad(kernel, stride)
+        own = pad[0] if pad[0] == pad[1] else 0  # symmetric: the convolution pads itself
         super().__init__(cin, cout, kernel, stride=stride, padding=own, groups=groups, bias=False)
-        self._pad = (0, 0, 0, 0) if lo == hi else _same_pad(kernel, stride)
+        self._pad = (0, 0, 0, 0) if pad[0] == pad[1] else pad
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if any(self._pad):
