@@ -75,6 +75,18 @@ class TestObjectCrops:
             elev = np.degrees(np.arcsin(-it["R"][2, 2]))
             assert elev >= 30 - 1e-6
 
+    def test_inplane_range(self, two_boxes):
+        """The model's +z stays within ``inplane_deg`` of the image's up: its projected direction
+        (x right, y down) turns at most that far from (0, -1)."""
+        meshes, kps = two_boxes
+        turns = []
+        for limit in (20.0, 180.0):
+            ds = ObjectCrops(meshes, kps, 40, size=32, inplane_deg=limit, min_elevation_deg=10)
+            up = np.array([ds[i]["R"][:2, 2] for i in range(40)])
+            turns.append(np.degrees(np.abs(np.arctan2(up[:, 0], -up[:, 1]))))
+        assert turns[0].max() <= 20 + 1e-6
+        assert turns[1].max() > 90  # the default turns the camera all the way round
+
     def test_bad_arguments(self, two_boxes):
         meshes, kps = two_boxes
         with pytest.raises(ValueError, match="meshes"):
@@ -262,7 +274,7 @@ def test_train_mesh_end_to_end(tmp_path):
             "train", "--mesh", str(tmp_path / "obj_000003.ply"),
             "--mesh", str(tmp_path / "obj_000007.obj"),
             "--K", "572,573,160,120", "--size", "320x240", "--distance", "300,500",
-            "--backgrounds", str(bg), "--n", "8", "--input-size", "32", "--batch-size", "4",
+            "--backgrounds", str(bg), "--inplane", "45", "--n", "8", "--input-size", "32", "--batch-size", "4",
             "--steps", "2", "--workers", "0", "--out", str(out), "--no-progress",
         ]
     )  # fmt: skip
@@ -270,6 +282,7 @@ def test_train_mesh_end_to_end(tmp_path):
     net = load_model(out / "checkpoint.pt")
     assert net.backbone_name == "efficientnet-lite0" and net.obj_ids == [3, 7]
     assert net.checkpoint_meta["config"]["pretrained"] == "imagenet"
+    assert net.checkpoint_meta["config"]["inplane_deg"] == 45.0
     kp = np.asarray(net.checkpoint_meta["object"]["keypoints_3d"])
     assert kp.shape == (2, 9, 3)
     assert np.abs(kp[0]).max() == pytest.approx(np.linalg.norm([30, 20, 15]), rel=0.3)  # in mm
@@ -288,6 +301,8 @@ def test_train_mesh_rejects_bad_input(tmp_path, capsys):
         (["--mesh", str(tmp_path / "x.stl")], "expected .ply or .obj"),
         (["--mesh", str(tmp_path / "a.ply"), "--distance", "9,1"], "distance: expected min <= max"),
         (["--mesh", str(tmp_path / "a.ply"), "--backgrounds", str(tmp_path / "no")], "backgrounds"),
+        (["--mesh", str(tmp_path / "a.ply"), "--inplane", "200"], "inplane_deg: expected"),
+        (["--mesh", str(tmp_path / "a.ply"), "--min-elevation", "-95"], "min_elevation_deg"),
     ]:
         code = main(["train", *argv, "--out", str(tmp_path / "run")])
         assert code != 0

@@ -118,6 +118,16 @@ def _mesh_options() -> list[tuple[Any, str, dict]]:
             {"type": _numbers(2, float), "help": "min,max object depth in mm (dataset mesh)"},
         ),
         (
+            "--min-elevation",
+            "min_elevation_deg",
+            {"type": float, "help": "lowest camera elevation in degrees (dataset mesh; default 0)"},
+        ),
+        (
+            "--inplane",
+            "inplane_deg",
+            {"type": float, "help": "largest in-plane camera turn in degrees (dataset mesh; 180)"},
+        ),
+        (
             "--backgrounds",
             "backgrounds",
             {

@@ -58,6 +58,12 @@ class TrainConfig:
             (default: LINEMOD's), with ``image_size`` ``[W, H]`` (default 640 x 480).
         distance: dataset "mesh": ``[min, max]`` depth of the objects in mm (default: where the
             largest object spans 15-50 % of the image's shorter side).
+        min_elevation_deg: dataset "mesh": the lowest camera elevation above the model's x-y
+            plane (the camera views the model's upper hemisphere from here up to 90).
+        inplane_deg: dataset "mesh": the largest in-plane turn of the camera away from the
+            model's +z pointing up in the image (180: any). An upright camera over objects
+            standing on a table needs far fewer views learned: LINEMOD's own templates span
+            +-45 (Hinterstoisser et al., ACCV 2012).
         backgrounds: a folder of photographs to render over. Dataset "mesh": the objects' crops
             over them (None: procedural clutter). Dataset "toy": the swab scenes over flat
             colours (black among them), procedural clutter and these photographs
@@ -125,6 +131,8 @@ class TrainConfig:
     camera: list[float] | None = None
     image_size: list[int] | None = None
     distance: list[float] | None = None
+    min_elevation_deg: float = 0.0
+    inplane_deg: float = 180.0
     backgrounds: str | None = None
     decoder: dict[str, Any] | None = None
     field: str = "distance"
@@ -273,6 +281,8 @@ def _check_mesh_data(c: TrainConfig, need_data: bool) -> None:
     _real_list(c, "distance", 2)
     if c.distance is not None and float(c.distance[0]) > float(c.distance[1]):
         raise ValueError(f"distance: expected min <= max, got {c.distance!r}")
+    _want_real(c, "min_elevation_deg", lo=-90.0, lo_open=False, hi=90.0)
+    _want_real(c, "inplane_deg", lo_open=False, hi=180.0)
     if c.obj_ids is not None and not (
         isinstance(c.obj_ids, (list, tuple)) and all(_is_int(i) and i >= 0 for i in c.obj_ids)
     ):

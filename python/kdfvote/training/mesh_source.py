@@ -125,5 +125,7 @@ def mesh_source(config: TrainConfig):
         distance=distance,
         backgrounds=config.backgrounds,
         symmetries=symmetries,
+        min_elevation_deg=float(config.min_elevation_deg),
+        inplane_deg=float(config.inplane_deg),
         seed=config.seed,
     )
