@@ -112,6 +112,30 @@ def test_another_focal_length_is_rescaled_to_the_training_one(est):
         PoseEstimator.pretrained("swab", rescale="yes")
 
 
+def test_a_rescaled_lens_is_not_called_unlike_training():
+    """Through a 1.6x lens (the image and K scaled with it) the network sees, with ``rescale``,
+    the view at the training focal length and size: no warning. Without it the view is unlike
+    the training views on both counts, and it says so."""
+    import cv2
+
+    from kdfvote.pipeline import UnlikeTrainingWarning
+
+    item = SwabDataset(1, seed=929_292)[0]
+    img = cv2.resize(item["image"], (410, 410))
+    K = np.diag([1.6, 1.6, 1.0]) @ item["K"]
+    for rescale, want in ((True, []), (False, ["focal length", "410 x 410"])):
+        est = PoseEstimator.pretrained("swab", rescale=rescale)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            try:
+                est.estimate(img, K)
+            except ValueError:
+                pass  # a refused pose is not what this checks
+        said = " ".join(str(w.message) for w in caught if w.category is UnlikeTrainingWarning)
+        said = said.split("): its pose")[0]  # the view's reasons, not a pose's depth warning
+        assert all(w in said for w in want) and (want or "training views" not in said), said
+
+
 def test_keypoints_moved_onto_the_mask_axis_cut_the_error(est):
     """The vote lands a keypoint on the swab's axis on one of two mirror images either side of
     it; the axis pose moves the keypoints onto the mask's symmetry axis first (the default).

@@ -688,7 +688,12 @@ class PoseEstimator:
         if key in self._warned:
             return
         self._warned.add(key)
-        why = unlike_training(image.shape, K, size, K_train)
+        shape = image.shape[:2]
+        s = 1.0 if self.input_size is not None else self._scale_to_training(K)
+        if s != 1.0:  # rescale: the network sees the view at the training camera's focal length
+            K = np.diag([s, s, 1.0]) @ K
+            shape = (max(32, round(shape[0] * s)), max(32, round(shape[1] * s)))
+        why = unlike_training(shape, K, size, K_train)
         if why:
             warnings.warn(
                 "image: unlike the network's training views (" + "; ".join(why) + "): its pose "
