@@ -274,7 +274,8 @@ def test_train_mesh_end_to_end(tmp_path):
             "train", "--mesh", str(tmp_path / "obj_000003.ply"),
             "--mesh", str(tmp_path / "obj_000007.obj"),
             "--K", "572,573,160,120", "--size", "320x240", "--distance", "300,500",
-            "--backgrounds", str(bg), "--inplane", "45", "--n", "8", "--input-size", "32", "--batch-size", "4",
+            "--backgrounds", str(bg), "--inplane", "45",
+            "--n", "8", "--input-size", "32", "--batch-size", "4",
             "--steps", "2", "--workers", "0", "--out", str(out), "--no-progress",
         ]
     )  # fmt: skip

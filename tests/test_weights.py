@@ -63,6 +63,18 @@ def test_unknown_pretrained_name():
         pretrained_path("nope")
 
 
+def test_shipped_name_a_file_wins(tmp_path, monkeypatch):
+    from pathlib import Path
+
+    from kdfvote.weights import shipped_name
+
+    monkeypatch.chdir(tmp_path)
+    assert shipped_name("swab") == "swab" and shipped_name(Path("lmo")) == "lmo"
+    assert shipped_name("swab.pt") is None and shipped_name("nope") is None
+    (tmp_path / "swab").write_bytes(b"")  # a file of that name is that file
+    assert shipped_name("swab") is None
+
+
 def test_a_network_without_its_records_is_refused_and_ddp_is_unwrapped(net, tmp_path):
     from kdfvote.checkpoint import savable, save_checkpoint
 

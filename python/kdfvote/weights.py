@@ -34,6 +34,7 @@ __all__ = [
     "is_weights",
     "pretrained_path",
     "save_weights",
+    "shipped_name",
     "slim_weights",
     "unpack_weights",
 ]
@@ -253,6 +254,15 @@ def pretrained_path(name: str, kind: str = "torch") -> str:
     if not os.path.isfile(path):
         raise ValueError(f"name: the {name!r} {kind} model is missing from this install ({path})")
     return path
+
+
+def shipped_name(model: str | os.PathLike) -> str | None:
+    """``model`` as the name of a shipped model (:data:`PRETRAINED`), or None: where ``model`` is
+    a file (a file wins over a name, so ``./swab`` is that file) or no shipped model's name.
+
+    What every "checkpoint, weights file or shipped name" argument is read through."""
+    model = os.fspath(model)
+    return model if model in PRETRAINED and not os.path.isfile(model) else None
 
 
 def max_int8_error(state: dict[str, torch.Tensor]) -> float:

@@ -191,10 +191,10 @@ def _check_inputs(args: argparse.Namespace, cv2) -> None:
         raise UsageError("give image files, or --video / --camera, not both")
     if not streaming and not args.images:
         raise UsageError("give image files, --video IN or --camera N")
-    from ..weights import PRETRAINED
+    from ..weights import PRETRAINED, shipped_name
 
     model = args.checkpoint
-    if not os.path.isfile(model) and model not in PRETRAINED:
+    if not os.path.isfile(model) and shipped_name(model) is None:
         raise UsageError(
             f"MODEL: {model}: no such file, and not a shipped model ({', '.join(PRETRAINED)})"
         )
@@ -238,11 +238,11 @@ def _check_video(cv2, source: str) -> None:
 def _check_extras(model: str) -> None:
     """The extras MODEL needs (from its name alone): onnx for an .onnx file, torch for a
     checkpoint, either for a shipped model (torch where installed); OpenCV and tqdm."""
-    from ..weights import PRETRAINED
+    from ..weights import shipped_name
 
     if model.endswith(".onnx"):
         _extras.check("predict", ("onnx",))
-    elif not os.path.isfile(model) and model in PRETRAINED:
+    elif shipped_name(model) is not None:
         net = _extras.network_extras()
         _extras.check("predict", (*net, "geometry") if net == ("torch",) else net)
     else:
@@ -252,11 +252,12 @@ def _check_extras(model: str) -> None:
 def _estimator(args: argparse.Namespace):
     """The estimator for MODEL: a file (checkpoint or .onnx), else a shipped model's name."""
     from ..pipeline import PoseEstimator
+    from ..weights import shipped_name
 
-    model = str(args.checkpoint)
-    if not os.path.isfile(model):
-        return PoseEstimator.pretrained(model)
-    return PoseEstimator.from_checkpoint(model, device=args.device)
+    name = shipped_name(args.checkpoint)
+    if name is not None:
+        return PoseEstimator.pretrained(name)
+    return PoseEstimator.from_checkpoint(str(args.checkpoint), device=args.device)
 
 
 def _detections(args: argparse.Namespace, obj_id: int | None):

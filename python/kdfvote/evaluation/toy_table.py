@@ -205,13 +205,14 @@ def _networks(s: ToySettings) -> dict[str, Any]:
     if s.fields != "trained":
         return {}
     from ..model import load_model
-    from ..weights import PRETRAINED, pretrained_path
+    from ..weights import pretrained_path, shipped_name
 
     nets: dict[str, Any] = {}
     for kind, path in (("distance", s.distance_ckpt), ("direction", s.direction_ckpt)):
         if path is None:
             raise ValueError(f"{kind}_ckpt: --fields trained needs a {kind} checkpoint")
-        nets[kind] = load_model(pretrained_path(path) if path in PRETRAINED else path)
+        name = shipped_name(path)
+        nets[kind] = load_model(path if name is None else pretrained_path(name))
         if getattr(nets[kind], "field", "distance") != kind:
             raise ValueError(f"{kind}_ckpt: {path} holds a {nets[kind].field} network")
     return nets
