@@ -266,6 +266,34 @@ class TestErrors:
         with pytest.raises(TypeError, match="meshes"):
             render([object()], [(EYE, [0, 0, 100.0])], K, W, H)
 
+    @pytest.mark.parametrize(
+        "scalars, match",
+        [
+            ({"width": True}, "width: expected an integer"),
+            ({"height": 4.0}, "height: expected an integer"),
+            ({"ambient": True}, "ambient: expected a real number"),
+            ({"near": "1"}, "near: expected a real number"),
+            ({"num_threads": True}, "num_threads: expected None or an integer"),
+        ],
+    )
+    def test_the_binding_checks_its_scalars(self, scalars, match):
+        """``_core.rasterize`` called directly (not through ``render``) refuses a bool or a
+        float where it takes a count, as the vote's bindings do, instead of reading True as 1."""
+        from kdfvote import _core
+
+        m = cube()
+        args = {"width": 8, "height": 8, "ambient": 0.3, "near": 1.0, "num_threads": None}
+        args.update(scalars)
+        with pytest.raises(TypeError, match=match):
+            _core.rasterize(
+                [m.vertices], [m.faces], [m.colors], np.zeros(1, np.int64),
+                np.hstack([EYE, [[0], [0], [100.0]]])[None], np.full((1, 3), np.nan, np.float32),
+                np.ones(1, np.int64), K[None], args["width"], args["height"],
+                light=[0.0, 0.0, 1.0], ambient=args["ambient"], near=args["near"],
+                cull_backfaces=False, default_color=[1.0, 1.0, 1.0],
+                num_threads=args["num_threads"],
+            )  # fmt: skip
+
     def test_too_much_output_is_refused_before_allocating(self):
         poses = [[(EYE, [0, 0, 100.0])]] * 300
         with pytest.raises(ValueError, match="bytes of output"):

@@ -1,6 +1,7 @@
 //! Bindings for the headless rasterizer (`kdfvote_core::render`); `kdfvote.data.render` is the
 //! Python API over them.
 
+use crate::args;
 use crate::errors::run_detached;
 use kdfvote_core::render::render;
 use kdfvote_core::render::scene::{Instance, Mesh, RenderParams, View};
@@ -52,15 +53,21 @@ pub fn rasterize<'py>(
     instance_colors: PyReadonlyArray2<'py, f32>,
     counts: PyReadonlyArray1<'py, i64>,
     intrinsics: PyReadonlyArray3<'py, f64>,
-    width: usize,
-    height: usize,
+    width: &Bound<'py, PyAny>,
+    height: &Bound<'py, PyAny>,
     light: [f64; 3],
-    ambient: f64,
-    near: f64,
+    ambient: &Bound<'py, PyAny>,
+    near: &Bound<'py, PyAny>,
     cull_backfaces: bool,
     default_color: [f32; 3],
-    num_threads: Option<usize>,
+    num_threads: Option<&Bound<'py, PyAny>>,
 ) -> PyResult<Rendered<'py>> {
+    // checked as the vote's arguments are: PyO3 alone would take a bool as 1 or 1.0
+    let width: usize = args::integer(width, "width")?;
+    let height: usize = args::integer(height, "height")?;
+    let ambient = args::real(ambient, "ambient")?;
+    let near = args::real(near, "near")?;
+    let num_threads = args::threads(num_threads)?;
     let n_meshes = vertices.len();
     if faces.len() != n_meshes || colors.len() != n_meshes {
         return Err(PyValueError::new_err(format!(
