@@ -1,7 +1,8 @@
 """Maintainers: turn an LM-O training checkpoint (one network, eight objects, trained on renders
 of their meshes only) into the shipped ``pretrained/lmo.pt`` and ``lmo.onnx``.
 
-    python tools/ship_lmo.py runs/lmo/checkpoint.pt --log runs/lmo/metrics.jsonl
+    python tools/ship_lmo.py runs/lmo3/checkpoint.pt --log runs/lmo/metrics.jsonl \
+        runs/lmo2/metrics.jsonl runs/lmo3/metrics.jsonl
 
 1. writes the weights (:func:`kdfvote.weights.save_weights`, float16; the network has no tensor
    large enough for int8) with the training facts in ``meta["trained"]`` (steps, images, wall time
@@ -23,20 +24,30 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def training_facts(meta: dict, log: Path | None) -> dict:
+def training_facts(meta: dict, logs: list[Path] | None) -> dict:
+    """What ``meta["trained"]`` records: steps and time summed over the runs' logs (a first run
+    and those that started from its weights, in order), the data and its stated ranges."""
     sys.path.insert(0, str(ROOT / "tools"))
     from ship_swab import log_facts
 
+    from kdfvote.data.backgrounds import PhotoBackgrounds
+
     config = meta.get("config") or {}
     batch = int(config.get("batch_size", 0))
-    from_log = log_facts([log] if log is not None else None, batch)
+    from_log = log_facts(logs, batch)
+    steps = int(from_log.get("steps") or meta.get("step") or 0)
+    photos = config.get("backgrounds")
+    n_photos = len(PhotoBackgrounds(photos)) if photos and Path(photos).is_dir() else 0
     return {
-        "steps": int(meta.get("step") or 0),
-        "images": batch * int(meta.get("step") or 0),
+        "steps": steps,
+        "steps_per_run": from_log.get("steps_per_run", [steps]),
+        "images": batch * steps,
         "wall_h": round(from_log.get("train_hours_from_log", 0.0), 2),
-        "data": "renders of the eight LM-O meshes (models/) over 160 real photographs "
-        "(shared/data/backgrounds), poses from stated ranges; no LM-O or LINEMOD frame",
+        "data": f"renders of the eight LM-O meshes (models/) over {n_photos} real photographs "
+        "(of shared/data/backgrounds), poses from stated ranges; no LM-O or LINEMOD frame",
         "distance_mm": config.get("distance"),
+        "inplane_deg": config.get("inplane_deg", 180.0),
+        "min_elevation_deg": config.get("min_elevation_deg", 0.0),
         "input_size": config.get("input_size"),
         "machine": f"{platform.machine()}, 2 CPU cores, float32",
     }
@@ -45,7 +56,9 @@ def training_facts(meta: dict, log: Path | None) -> dict:
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("checkpoint")
-    p.add_argument("--log", type=Path, default=None)
+    p.add_argument(
+        "--log", type=Path, nargs="+", default=None, help="the runs' metrics.jsonl, in order"
+    )
     p.add_argument("--out", type=Path, default=ROOT / "python/kdfvote/pretrained/lmo.pt")
     args = p.parse_args(argv)
     from kdfvote.model import load_model
