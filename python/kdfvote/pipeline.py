@@ -443,6 +443,11 @@ def unlike_training(
     return why
 
 
+def _scaled(size: tuple[int, int], s: float) -> tuple[int, int]:
+    """An image size (either order) resized by ``s`` (``rescale``), at least 32 px a side."""
+    return max(32, round(size[0] * s)), max(32, round(size[1] * s))
+
+
 class PoseEstimator:
     """A trained network for one object, with the vote and the pose solver after it.
 
@@ -688,11 +693,10 @@ class PoseEstimator:
         if key in self._warned:
             return
         self._warned.add(key)
-        shape = image.shape[:2]
+        shape = (int(image.shape[0]), int(image.shape[1]))
         s = 1.0 if self.input_size is not None else self._scale_to_training(K)
         if s != 1.0:  # rescale: the network sees the view at the training camera's focal length
-            K = np.diag([s, s, 1.0]) @ K
-            shape = (max(32, round(shape[0] * s)), max(32, round(shape[1] * s)))
+            K, shape = np.diag([s, s, 1.0]) @ K, _scaled(shape, s)
         why = unlike_training(shape, K, size, K_train)
         if why:
             warnings.warn(
@@ -735,7 +739,7 @@ class PoseEstimator:
             return warp_item(item, A, side)
         if s != 1.0:  # the whole image at the training camera's pixel scale
             A = np.array([[s, 0.0, 0.0], [0.0, s, 0.0]])
-            return warp_item(item, A, (max(32, round(w * s)), max(32, round(h * s))))
+            return warp_item(item, A, _scaled((w, h), s))
         return item
 
     def _scale_to_training(self, K: np.ndarray) -> float:
