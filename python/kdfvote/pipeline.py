@@ -695,9 +695,14 @@ class PoseEstimator:
         self._warned.add(key)
         shape = (int(image.shape[0]), int(image.shape[1]))
         s = 1.0 if self.input_size is not None else self._scale_to_training(K)
-        if s != 1.0:  # rescale: the network sees the view at the training camera's focal length
-            K, shape = np.diag([s, s, 1.0]) @ K, _scaled(shape, s)
-        why = unlike_training(shape, K, size, K_train)
+        # with rescale the network sees the view at the training camera's focal length
+        view = _scaled(shape, s) if s != 1.0 else shape
+        why = unlike_training(view, np.diag([s, s, 1.0]) @ K, size, K_train)
+        if why and s != 1.0:  # say how that view came from the image the caller gave
+            f = float(np.sqrt(abs(K[0, 0] * K[1, 1])))
+            why[0] = (
+                f"K's focal length is {f:.0f} px, so the image was resized by {s:.2f}: {why[0]}"
+            )
         if why:
             warnings.warn(
                 "image: unlike the network's training views (" + "; ".join(why) + "): its pose "
