@@ -38,13 +38,16 @@ def training_facts(meta: dict, logs: list[Path] | None) -> dict:
     steps = int(from_log.get("steps") or meta.get("step") or 0)
     photos = config.get("backgrounds")
     n_photos = len(PhotoBackgrounds(photos)) if photos and Path(photos).is_dir() else 0
+    if not n_photos:  # trained elsewhere (tools/train_gpu.py): the count the last weights recorded
+        n_photos = int(((meta.get("trained") or {}).get("photographs")) or 0)
     return {
         "steps": steps,
         "steps_per_run": from_log.get("steps_per_run", [steps]),
-        "images": batch * steps,
+        "images": int(from_log.get("images") or batch * steps),
         "wall_h": round(from_log.get("train_hours_from_log", 0.0), 2),
         "data": f"renders of the eight LM-O meshes (models/) over {n_photos} real photographs "
         "(of shared/data/backgrounds), poses from stated ranges; no LM-O or LINEMOD frame",
+        "photographs": n_photos,
         "distance_mm": config.get("distance"),
         "inplane_deg": config.get("inplane_deg", 180.0),
         "min_elevation_deg": config.get("min_elevation_deg", 0.0),

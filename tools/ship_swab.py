@@ -55,25 +55,38 @@ def val_accuracy(est, n: int) -> dict:
     }
 
 
+def _batch_size(log: Path, default: int) -> int:
+    """The batch of the run that wrote ``log``: its ``config.json`` beside it, else ``default``."""
+    config = log.parent / "config.json"
+    if config.exists():
+        return int(json.loads(config.read_text()).get("batch_size") or default)
+    return default
+
+
 def log_facts(paths: list[Path] | None, batch_size: int) -> dict:
-    """Steps, final losses and the training time the JSONL logs record, summed over the runs
-    (one log per run, in order: a first run and the cycles that started from its weights).
-    Each row covers ``window`` steps of ``batch_size`` images at ``images_per_s``; a resumed run
-    logs again the steps since its checkpoint, so the last row of each step counts."""
+    """Steps, images, final losses and the training time the JSONL logs record, summed over the
+    runs (one log per run, in order: a first run and the cycles that started from its weights).
+    Each row covers ``window`` steps of the run's batch (from its ``config.json``, else
+    ``batch_size``) at ``images_per_s``; a resumed run logs again the steps since its checkpoint,
+    so the last row of each step counts."""
     runs = []
     for path in paths or []:
         if path.exists():
             rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
             if rows:
-                runs.append(list({r["step"]: r for r in rows}.values()))
+                rows = list({r["step"]: r for r in rows}.values())
+                runs.append((rows, _batch_size(path, batch_size)))
     if not runs:
         return {}
-    secs = sum(r["window"] * batch_size / max(r["images_per_s"], 1e-9) for rs in runs for r in rs)
+    secs = sum(
+        r["window"] * batch / max(r["images_per_s"], 1e-9) for rows, batch in runs for r in rows
+    )
     return {
-        "steps": sum(rs[-1]["step"] for rs in runs),
-        "steps_per_run": [rs[-1]["step"] for rs in runs],
-        "final_loss": runs[-1][-1]["loss"],
-        "final_loss_kdf": runs[-1][-1]["loss_kdf"],
+        "steps": sum(rows[-1]["step"] for rows, _ in runs),
+        "steps_per_run": [rows[-1]["step"] for rows, _ in runs],
+        "images": sum(rows[-1]["step"] * batch for rows, batch in runs),
+        "final_loss": runs[-1][0][-1]["loss"],
+        "final_loss_kdf": runs[-1][0][-1]["loss_kdf"],
         "train_hours_from_log": secs / 3600,
     }
 
