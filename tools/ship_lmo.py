@@ -56,6 +56,21 @@ def training_facts(meta: dict, logs: list[Path] | None) -> dict:
     }
 
 
+def portable(config: dict) -> dict:
+    """The run's config with each absolute path cut to its last two parts
+    (``/work/runs/lmo4`` -> ``runs/lmo4``): the shipped file records what trained it, not the
+    folders of the machine it trained on."""
+
+    def cut(v):
+        if isinstance(v, list):
+            return [cut(x) for x in v]
+        if isinstance(v, str) and Path(v).is_absolute():
+            return str(Path(*Path(v).parts[-2:]))
+        return v
+
+    return {k: cut(v) for k, v in config.items()}
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("checkpoint")
@@ -71,6 +86,7 @@ def main(argv=None) -> int:
     meta = dict(model.checkpoint_meta)
     meta["object"] = dict(meta["object"], name="lmo")
     meta["trained"] = training_facts(meta, args.log)
+    meta["config"] = portable(meta.get("config") or {})
     save_weights(args.out, model, meta, int8=False)
     print(f"wrote {args.out} ({args.out.stat().st_size / 1e6:.1f} MB)")
     json.dump(meta["trained"], sys.stdout, indent=1)
