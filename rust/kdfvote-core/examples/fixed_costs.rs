@@ -134,7 +134,9 @@ fn main() {
         let ms = min_ms(
             || {
                 for _ in 0..k {
-                    std::hint::black_box(kdfvote_core::voters::Voters::new(&points, &radii, 0.4));
+                    std::hint::black_box(
+                        kdfvote_core::voters::Voters::new(&points, &radii, 0.4).unwrap(),
+                    );
                 }
             },
             21,
@@ -177,12 +179,12 @@ fn main() {
             21,
         );
         println!("{:<28} {ms:8.3} ms", "16 x preemptive_winner");
-        let voters = kdfvote_core::voters::Voters::new(&p, &r, 0.4);
-        let tight = voters.tight_layout();
+        let voters = kdfvote_core::voters::Voters::new(&p, &r, 0.4).unwrap();
+        let tight = voters.tight_layout().unwrap();
         let ms = min_ms(
             || {
                 for _ in 0..k {
-                    std::hint::black_box(voters.tight_layout());
+                    std::hint::black_box(voters.tight_layout().unwrap());
                 }
             },
             21,

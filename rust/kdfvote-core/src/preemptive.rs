@@ -154,8 +154,8 @@ pub fn preemptive_winner(
     let n = points.len();
     let block = block_size(n);
     // One layout, loose and tight, for every block and the final round: a block is a range of it.
-    let voters = Voters::new(points, radii, threshold);
-    let tight = voters.tight_layout();
+    let voters = Voters::new(points, radii, threshold)?;
+    let tight = voters.tight_layout()?;
     let mut s = Survivors {
         index: try_vec(hyps.len(), "n_triplets")?,
         point: try_vec(hyps.len(), "n_triplets")?,
@@ -237,7 +237,7 @@ mod tests {
         let order = stride_order(points.len());
         let p: Vec<Point> = order.iter().map(|&i| points[i]).collect();
         let r: Vec<f64> = order.iter().map(|&i| radii[i]).collect();
-        let v = Voters::new(&p, &r, 0.4);
+        let v = Voters::new(&p, &r, 0.4).unwrap();
         let mut hyps: Vec<Point> = (0..300)
             .map(|j| [j as f64 * 0.37, 60.0 - j as f64 * 0.2])
             .collect();

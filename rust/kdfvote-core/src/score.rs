@@ -140,7 +140,7 @@ impl Voters {
                 .for_each(|(o, &h)| *o = self.count_inliers(h));
             return Ok(out);
         };
-        let tight = self.kernel_voters(-1.0);
+        let tight = self.kernel_voters(-1.0)?;
         out.par_chunks_mut(HYPOTHESES_PER_TASK)
             .zip(hyps.par_chunks(HYPOTHESES_PER_TASK))
             .for_each(|(o, h)| {
@@ -206,7 +206,7 @@ pub fn score(
             got: format!("({},)", radii.len()),
         });
     }
-    Voters::new(points, radii, threshold).scores(hyps)
+    Voters::new(points, radii, threshold)?.scores(hyps)
 }
 
 #[cfg(test)]
@@ -277,7 +277,7 @@ mod tests {
                 })
                 .chain([[f64::NAN, 0.0], [1e9, 1e9], [f64::INFINITY, 0.0]])
                 .collect();
-            let v = Voters::new(&points, &radii, 0.4);
+            let v = Voters::new(&points, &radii, 0.4).unwrap();
             let mut loose = vec![0u32; hyps.len()];
             v.loose_counts(&hyps, &mut loose);
             let exact: Vec<i64> = hyps.iter().map(|&h| v.count_inliers(h)).collect();
@@ -319,7 +319,7 @@ mod tests {
             .iter()
             .map(|p| (((p[0] - h0[0]).powi(2) + (p[1] - h0[1]).powi(2)).sqrt() - 0.4).abs())
             .collect();
-        let v = Voters::new(&points, &radii, 0.4);
+        let v = Voters::new(&points, &radii, 0.4).unwrap();
         let rel: Vec<[f32; 2]> = hyps.iter().map(|&h| v.relative(h)).collect();
         let exact: Vec<i64> = hyps.iter().map(|&h| v.count_inliers(h)).collect();
         for isa in [

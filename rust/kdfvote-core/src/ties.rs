@@ -191,7 +191,7 @@ mod tests {
             .iter()
             .map(|p| (((p[0] - k[0]).powi(2) + (p[1] - k[1]).powi(2)).sqrt() as f32) as f64)
             .collect();
-        let v = Voters::new(&points, &radii, 0.4);
+        let v = Voters::new(&points, &radii, 0.4).unwrap();
         let m = model(&v, [k[0] + 1e-4, k[1] - 2e-4]);
         assert!(!m.near.is_empty());
         let mut certified = 0;

@@ -183,14 +183,18 @@ pub fn vote_one(
     task: u64,
     params: &VoteParams,
 ) -> Result<KeypointVote, VoteError> {
-    let mut candidates: Vec<u32> = match params.max_distance {
-        Some(m) => object
-            .iter()
-            .copied()
-            .filter(|&i| (field[i as usize] as f64) < m)
-            .collect(),
-        None => object.to_vec(),
-    };
+    // Every buffer of the voters is reserved fallibly: a mask of many pixels per keypoint
+    // (one such vote per task, in parallel) gets an error naming it, not an abort.
+    let mut candidates: Vec<u32> = try_vec(object.len(), "mask")?;
+    match params.max_distance {
+        Some(m) => candidates.extend(
+            object
+                .iter()
+                .copied()
+                .filter(|&i| (field[i as usize] as f64) < m),
+        ),
+        None => candidates.extend_from_slice(object),
+    }
     let voter_stream = Stream::new(params.seed, task, Purpose::Voters);
     sample_without_replacement(&mut candidates, params.n_voters, &voter_stream);
     let n = candidates.len();
@@ -203,17 +207,13 @@ pub fn vote_one(
         });
     }
     let row = RowDivisor::new(width);
-    let points: Vec<Point> = candidates
-        .iter()
-        .map(|&i| {
-            let y = row.quotient(i);
-            [(i - y * width as u32) as f64, y as f64]
-        })
-        .collect();
-    let radii: Vec<f64> = candidates
-        .iter()
-        .map(|&i| field[i as usize] as f64)
-        .collect();
+    let mut points: Vec<Point> = try_vec(n, "n_voters")?;
+    points.extend(candidates.iter().map(|&i| {
+        let y = row.quotient(i);
+        [(i - y * width as u32) as f64, y as f64]
+    }));
+    let mut radii: Vec<f64> = try_vec(n, "n_voters")?;
+    radii.extend(candidates.iter().map(|&i| field[i as usize] as f64));
 
     let triplet_stream = Stream::new(params.seed, task, Purpose::Triplets);
     let mut hyps: Vec<Point> = try_vec(3 * params.n_triplets, "n_triplets")?;
@@ -225,16 +225,20 @@ pub fn vote_one(
     );
     let (best, score) = match params.strategy {
         Strategy::Exhaustive => {
-            let voters = Voters::new(&points, &radii, params.threshold);
+            let voters = Voters::new(&points, &radii, params.threshold)?;
             let mut loose: Vec<u32> = try_vec(hyps.len(), "n_triplets")?;
             loose.resize(hyps.len(), 0);
             voters.loose_counts(&hyps, &mut loose);
             select_winner(&hyps, &loose, &voters)?
         }
         Strategy::Preemptive => {
-            let (p, r): (Vec<Point>, Vec<f64>) = with_stride_order(n, |order| {
-                order.iter().map(|&i| (points[i], radii[i])).unzip()
-            });
+            let (p, r) = with_stride_order(n, |order| -> Result<_, VoteError> {
+                let mut p: Vec<Point> = try_vec(n, "n_voters")?;
+                let mut r: Vec<f64> = try_vec(n, "n_voters")?;
+                p.extend(order.iter().map(|&i| points[i]));
+                r.extend(order.iter().map(|&i| radii[i]));
+                Ok((p, r))
+            })?;
             preemptive_winner(&hyps, &p, &r, params.threshold)?
         }
     };

@@ -7,6 +7,8 @@
 //! columns have the same length, a multiple of [`EXACT_BLOCK`], padded with voters that never
 //! count. Only [`Voters::new`] makes one, and the fields are private.
 
+use crate::alloc::{try_vec, AllocError};
+use crate::error::VoteError;
 use crate::kernel::{KernelVoters, LANES};
 use crate::Point;
 
@@ -40,10 +42,14 @@ pub struct Voters {
 impl Voters {
     /// Voters at `points` with distances `radii` (one per point) and inlier threshold θ.
     ///
+    /// # Errors
+    /// [`VoteError::OutOfMemory`] naming `n_voters` when the columns cannot be allocated (they
+    /// are a few times the voters' size, which the caller's field already holds).
+    ///
     /// # Panics
     /// When `radii` and `points` differ in length (the checked entry points return an error
     /// first).
-    pub fn new(points: &[Point], radii: &[f64], threshold: f64) -> Self {
+    pub fn new(points: &[Point], radii: &[f64], threshold: f64) -> Result<Self, VoteError> {
         assert_eq!(points.len(), radii.len(), "one radius per voter");
         #[cfg(target_arch = "x86_64")]
         {
@@ -60,19 +66,19 @@ impl Voters {
     /// builds for any x86-64; this was 13 % of a preemptive vote).
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx512f")]
-    fn new_avx512(points: &[Point], radii: &[f64], threshold: f64) -> Self {
+    fn new_avx512(points: &[Point], radii: &[f64], threshold: f64) -> Result<Self, VoteError> {
         Self::build(points, radii, threshold)
     }
 
     #[inline(always)]
-    fn build(points: &[Point], radii: &[f64], threshold: f64) -> Self {
+    fn build(points: &[Point], radii: &[f64], threshold: f64) -> Result<Self, VoteError> {
         let n = points.len();
         // One pass per array (each a plain map, which vectorises), padded to whole blocks with
         // voters that never count.
         let padded = n.next_multiple_of(EXACT_BLOCK);
-        let x = padded_column(points.iter().map(|p| p[0]), padded, 0.0);
-        let y = padded_column(points.iter().map(|p| p[1]), padded, 0.0);
-        let r = padded_column(radii.iter().copied(), padded, 0.0);
+        let x = padded_column(points.iter().map(|p| p[0]), padded, 0.0)?;
+        let y = padded_column(points.iter().map(|p| p[1]), padded, 0.0)?;
+        let r = padded_column(radii.iter().copied(), padded, 0.0)?;
         let lo2 = padded_column(
             radii.iter().map(|&r| {
                 if r > threshold {
@@ -83,12 +89,12 @@ impl Voters {
             }),
             padded,
             f64::INFINITY,
-        );
+        )?;
         let hi2 = padded_column(
             radii.iter().map(|&r| (r + threshold) * (r + threshold)),
             padded,
             f64::NEG_INFINITY,
-        );
+        )?;
         let (origin, far, margin) = kernel_frame(&x[..n], &y[..n], &r[..n], threshold);
         let mut v = Voters {
             n,
@@ -103,8 +109,8 @@ impl Voters {
             margin,
             loose: KernelVoters::default(),
         };
-        v.loose = v.kernel_voters(1.0);
-        v
+        v.loose = v.kernel_voters(1.0)?;
+        Ok(v)
     }
 
     pub fn len(&self) -> usize {
@@ -133,19 +139,20 @@ impl Voters {
     }
 
     /// The f32 layout with bounds moved outwards (`sign` = 1: loose) or inwards (-1: tight); an
-    /// empty one when the voters are scored in f64 only.
+    /// empty one when the voters are scored in f64 only; an error when its columns cannot be
+    /// allocated.
     #[inline(always)]
-    pub(crate) fn kernel_voters(&self, sign: f64) -> KernelVoters {
+    pub(crate) fn kernel_voters(&self, sign: f64) -> Result<KernelVoters, VoteError> {
         let Some(margin) = &self.margin else {
-            return KernelVoters::default();
+            return Ok(KernelVoters::default());
         };
         let n = self.n;
         let (ox, oy) = (self.origin[0], self.origin[1]);
         // Room for the kernel's padding up front, so that padding moves nothing.
         let room = n.next_multiple_of(LANES);
         KernelVoters::new(
-            f32_column(self.x[..n].iter().map(|&x| (x - ox) as f32), room),
-            f32_column(self.y[..n].iter().map(|&y| (y - oy) as f32), room),
+            f32_column(self.x[..n].iter().map(|&x| (x - ox) as f32), room)?,
+            f32_column(self.y[..n].iter().map(|&y| (y - oy) as f32), room)?,
             // A dropped lower bound (-1) stays dropped: d² >= 0 always passes it.
             f32_column(
                 self.lo2[..n].iter().zip(margin).map(|(&lo, &m)| {
@@ -156,16 +163,15 @@ impl Voters {
                     }
                 }),
                 room,
-            ),
+            )?,
             f32_column(
                 self.hi2[..n]
                     .iter()
                     .zip(margin)
                     .map(|(&hi, &m)| (hi + sign * m) as f32),
                 room,
-            ),
+            )?,
         )
-        .expect("four columns of the same n voters, with room for the padding")
     }
 
     /// The loose f32 layout (bounds widened by the margin); None when the voters are scored in
@@ -176,8 +182,8 @@ impl Voters {
     }
 
     /// The tight f32 layout (bounds narrowed by the margin) for `Voters::range_scores`; None
-    /// when the voters are scored in f64 only.
-    pub fn tight_layout(&self) -> Option<KernelVoters> {
+    /// when the voters are scored in f64 only; an error when it cannot be allocated.
+    pub fn tight_layout(&self) -> Result<Option<KernelVoters>, VoteError> {
         #[cfg(target_arch = "x86_64")]
         {
             if std::arch::is_x86_feature_detected!("avx512f") {
@@ -186,13 +192,19 @@ impl Voters {
                 return unsafe { self.tight_layout_avx512() };
             }
         }
-        self.margin.as_ref().map(|_| self.kernel_voters(-1.0))
+        self.margin
+            .as_ref()
+            .map(|_| self.kernel_voters(-1.0))
+            .transpose()
     }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx512f")]
-    fn tight_layout_avx512(&self) -> Option<KernelVoters> {
-        self.margin.as_ref().map(|_| self.kernel_voters(-1.0))
+    fn tight_layout_avx512(&self) -> Result<Option<KernelVoters>, VoteError> {
+        self.margin
+            .as_ref()
+            .map(|_| self.kernel_voters(-1.0))
+            .transpose()
     }
 
     /// Whether voter i supports h (the definition, in f64).
@@ -216,21 +228,26 @@ impl Voters {
     }
 }
 
-/// `values` collected into a Vec with room for `room` values.
+/// `values` collected into a Vec with room for `room` values (at least as many as `values`).
 #[inline(always)]
-fn f32_column(values: impl Iterator<Item = f32>, room: usize) -> Vec<f32> {
-    let mut v = Vec::with_capacity(room);
+fn f32_column(values: impl Iterator<Item = f32>, room: usize) -> Result<Vec<f32>, AllocError> {
+    let mut v = try_vec(room, "n_voters")?;
     v.extend(values);
-    v
+    Ok(v)
 }
 
-/// `values` collected into a Vec of length `len`, filled up with `pad`.
+/// `values` collected into a Vec of length `len` (at least as many as `values`), filled up
+/// with `pad`.
 #[inline(always)]
-fn padded_column(values: impl Iterator<Item = f64>, len: usize, pad: f64) -> Vec<f64> {
-    let mut v = Vec::with_capacity(len);
+fn padded_column(
+    values: impl Iterator<Item = f64>,
+    len: usize,
+    pad: f64,
+) -> Result<Vec<f64>, AllocError> {
+    let mut v = try_vec(len, "n_voters")?;
     v.extend(values);
     v.resize(len, pad);
-    v
+    Ok(v)
 }
 /// The f32 kernel's frame: an integer origin (the middle of the voters' bounding box), the
 /// distance beyond which no voter supports a hypothesis, and per voter a bound on the error of

@@ -271,7 +271,7 @@ mod tests {
 
     /// The rule written out: exact counts, then Σ residual² summed plainly, then the index.
     fn brute_force(hyps: &[Point], points: &[Point], radii: &[f64], t: f64) -> (usize, i64) {
-        let v = Voters::new(points, radii, t);
+        let v = Voters::new(points, radii, t).unwrap();
         let counts: Vec<i64> = hyps.iter().map(|&h| v.count_inliers(h)).collect();
         let top = *counts.iter().max().unwrap();
         let mut best: Option<(usize, f64)> = None;
@@ -307,7 +307,7 @@ mod tests {
         for (i, r) in radii.iter_mut().enumerate() {
             *r += ((i * 2654435761) % 1000) as f64 / 1000.0 - 0.5; // noise, some outliers
         }
-        let v = Voters::new(&points, &radii, 0.4);
+        let v = Voters::new(&points, &radii, 0.4).unwrap();
         for j in 0..200 {
             let h = [
                 k[0] + 0.37 * (j % 13) as f64 - 2.0,
@@ -350,7 +350,7 @@ mod tests {
                 [k[0] + r * a.cos(), k[1] + r * a.sin()]
             })
             .collect();
-        let v = Voters::new(&points, &radii, 0.4);
+        let v = Voters::new(&points, &radii, 0.4).unwrap();
         let mut loose = vec![0; hyps.len()];
         v.loose_counts(&hyps, &mut loose);
         let got = select_winner(&hyps, &loose, &v).unwrap();
@@ -369,7 +369,7 @@ mod tests {
     fn exact_ties_go_to_the_lowest_index() {
         let (points, radii) = exact_circles([5.0, 5.0], 50);
         let hyps = vec![[100.0, 100.0], [5.0, 5.0], [5.0, 5.0], [5.0, 5.0]];
-        let v = Voters::new(&points, &radii, 0.4);
+        let v = Voters::new(&points, &radii, 0.4).unwrap();
         let mut loose = vec![0; 4];
         v.loose_counts(&hyps, &mut loose);
         assert_eq!(select_winner(&hyps, &loose, &v).unwrap(), (1, 50));
@@ -379,7 +379,7 @@ mod tests {
     fn no_support_anywhere_gives_index_zero() {
         let (points, radii) = exact_circles([5.0, 5.0], 10);
         let hyps = vec![[f64::NAN; 2], [1e6, 0.0]];
-        let v = Voters::new(&points, &radii, 0.4);
+        let v = Voters::new(&points, &radii, 0.4).unwrap();
         let mut loose = vec![0; 2];
         v.loose_counts(&hyps, &mut loose);
         assert_eq!(select_winner(&hyps, &loose, &v).unwrap(), (0, 0));
