@@ -181,7 +181,7 @@ def main(argv=None) -> int:
     p.add_argument("--workers", type=int, default=max(1, (os.cpu_count() or 2) - 2))
     p.add_argument("--warmup", type=int, default=100)
     p.add_argument("--n", type=int, default=400_000, help="scenes per epoch")
-    p.add_argument("--seed", type=int, default=5)
+    p.add_argument("--seed", type=int, default=6, help="scenes no CPU run has seen")
     p.add_argument("--run-dir", type=Path, default=Path("/tmp/kdfvote-gpu-run"))
     a = p.parse_args(argv)
     if a.stage:
