@@ -64,14 +64,15 @@ def stage(shared: Path, dest: Path) -> None:
     print(f"staged {len(LMO_IDS)} meshes and {len(kept)} of {len(photos)} photographs in {dest}")
 
 
-def train_args(data: Path, run_dir: Path, a: argparse.Namespace, batch: int, lr: float) -> list:
+def train_args(data: Path, run_dir: Path, a: argparse.Namespace, lr: float) -> list:
     """The ``kdfvote train`` arguments of the recipe (without ``--steps``)."""
     meshes = [x for i in LMO_IDS for x in ("--mesh", str(data / "models" / f"obj_{i:06d}.ply"))]
     return [
         *meshes,
         *("--K", "572.4114,573.57043,325.2611,242.04899", "--size", "640x480"),
         *("--distance", "500,1300", "--inplane", "45", "--backgrounds", str(data / "backgrounds")),
-        *("--input-size", "128", "--batch-size", str(batch), "--decoder", '{"coords": true}'),
+        *("--input-size", "128", "--batch-size", str(a.batch_size)),
+        *("--decoder", '{"coords": true}'),
         *("--pretrained", str(a.start), "--n", str(a.n), "--lr", f"{lr:g}"),
         *("--warmup", str(a.warmup), "--workers", str(a.workers), "--device", a.device),
         *("--seed", str(a.seed), "--log-every", "10", "--no-progress", "--out", str(run_dir)),
@@ -205,7 +206,7 @@ def main(argv=None) -> int:
     lr = CPU_LR * math.sqrt(a.batch_size / CPU_BATCH)
     parser = argparse.ArgumentParser()
     add_arguments(parser)
-    config = config_from_args(parser.parse_args(train_args(a.data, a.run_dir, a, a.batch_size, lr)))
+    config = config_from_args(parser.parse_args(train_args(a.data, a.run_dir, a, lr)))
     config = dataclasses.replace(config, max_steps=1).validate()
     data_rate = loader_rate(config, seconds=15.0)
     net_rate = network_rate(config)
