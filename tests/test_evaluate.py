@@ -492,6 +492,35 @@ def test_cli_pretrained_writes_the_pose_confidence_as_the_score(tmp_path):
     assert all(0.0 <= s <= 1.0 for s in scores) and len(set(scores)) > 1  # varies per pose
 
 
+def test_gt_boxes_name_what_they_were(tmp_path):
+    """``--boxes gt``: each record keeps its box's kind, and the report's title says it. LM-O's
+    frames have ``scene_gt_info.json`` (bbox_visib); a dataset without it has the box of the
+    projected model, and the title must not claim bbox_visib."""
+    from kdfvote.cli import main
+    from kdfvote.evaluation.run import gt_box
+
+    root = require_data("lmo")
+    ds = BOPDataset(root, obj_ids=[1], masks=False)
+    good = _Oracle(ds)
+    _prime(good, ds, 2)
+    assert {r["box"] for r in evaluate({1: good}, ds, limit=2, progress=False)} == {"bbox_visib"}
+    item = ds[0]
+    assert gt_box(item)[1] == "bbox_visib" and item["bbox_source"] == "bbox_obj"
+    no_visib = {k: v for k, v in item.items() if k != "bbox_visib"}
+    assert gt_box(no_visib)[1] == "bbox_obj" and gt_box(no_visib)[0] is item["bbox"]
+
+    _swab_bop(tmp_path / "bop", n=2)
+    toy = BOPDataset(tmp_path / "bop", masks=False)
+    assert toy[0]["bbox_source"] == "model" and "bbox_visib" not in toy[0]
+    assert BOPDataset(tmp_path / "bop")[0]["bbox_source"] == "mask"
+    argv = ["eval", "--pretrained", "swab=1", "--bop", str(tmp_path / "bop"), "--boxes", "gt"]
+    assert main([*argv, "--out", str(tmp_path / "rep"), "--no-progress"]) == 0
+    md = (tmp_path / "rep.md").read_text()
+    assert "the projected model's box" in md and "bbox_visib" not in md
+    records = json.loads((tmp_path / "rep.records.json").read_text())
+    assert [r["box"] for r in records] == ["model", "model"]
+
+
 def test_cli_pretrained_needs_an_object_id(tmp_path, capsys):
     from kdfvote.cli import main
 

@@ -12,6 +12,7 @@ import importlib.util
 import json
 import os
 import time
+from collections import Counter
 from pathlib import Path
 from typing import Any
 
@@ -227,10 +228,24 @@ def _gather(args: argparse.Namespace, records: list, rank: int, world: int) -> l
     return [r for part in gathered for r in part]
 
 
-def _labels(args: argparse.Namespace, boxes: str) -> tuple[str, str]:
+def _oracle_label(records: list) -> str:
+    """What the GT boxes were, from the records' ``box``: one kind, or each kind with its count
+    (a dataset without ``scene_gt_info.json`` has the box of the projected model)."""
+    from ..evaluation.run import GT_BOX_KINDS
+
+    counts = Counter(str(r["box"]) for r in records if "box" in r)
+    if not counts:
+        return "oracle boxes (GT)"
+    if len(counts) == 1:
+        return f"oracle boxes ({GT_BOX_KINDS.get(*2 * [next(iter(counts))])})"
+    parts = [f"{GT_BOX_KINDS.get(k, k)} for {n}" for k, n in counts.most_common()]
+    return f"oracle boxes ({', '.join(parts)})"
+
+
+def _labels(args: argparse.Namespace, boxes: str, records: list) -> tuple[str, str]:
     """The report's title and the boxes' label."""
     box_label = {
-        "gt": "oracle boxes (GT bbox_visib)",
+        "gt": _oracle_label(records) if boxes == "gt" else "",
         "none": "no boxes (whole image)",
         "detections": f"detections {Path(args.detections).name}" if args.detections else "",
     }[boxes]
@@ -307,7 +322,7 @@ def _write_outputs(args, records, obj_ids, boxes, world, elapsed) -> None:
 
     records.sort(key=lambda r: (r["scene_id"], r["im_id"], r["obj_id"], r.get("gt_id", 0)))
     objects = sorted({int(r["obj_id"]) for r in records} | set(obj_ids or []))
-    title, box_label = _labels(args, boxes)
+    title, box_label = _labels(args, boxes, records)
     rep = build_report(records, objects=objects, title=title)
     md, js = write_report(rep, args.out)
     out = Path(args.out).with_name(Path(args.out).name + ".records.json")

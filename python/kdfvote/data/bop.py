@@ -430,6 +430,7 @@ class BOPDataset:
             if not isinstance(gi, dict) or "bbox_obj" not in gi:
                 raise ValueError(f"{where}: expected an object with 'bbox_obj', got {gi!r}")
             bbox = _numbers(gi["bbox_obj"], 4, f"{where} bbox_obj")
+            bbox_source = "bbox_obj"
             if "bbox_visib" in gi:
                 extra["bbox_visib"] = _numbers(gi["bbox_visib"], 4, f"{where} bbox_visib")
                 self._check_visible_box(extra["bbox_visib"], frame["image"].shape, where)
@@ -438,9 +439,9 @@ class BOPDataset:
                     _numbers(gi["visib_fract"], 1, f"{where} visib_fract")[0]
                 )
         elif self.masks:
-            bbox = self._rendered(scene_id, im_id)["bbox"][gt_id]
+            bbox, bbox_source = self._rendered(scene_id, im_id)["bbox"][gt_id], "mask"
         else:
-            bbox = self._projected_bbox(frame["K"], a)
+            bbox, bbox_source = self._projected_bbox(frame["K"], a), "model"
         return {
             "image": frame["image"],
             "K": frame["K"].copy(),
@@ -452,6 +453,7 @@ class BOPDataset:
             "gt_id": gt_id,
             **masks,
             "bbox": bbox,
+            "bbox_source": bbox_source,
             **extra,
         }
 

@@ -49,7 +49,16 @@ import numpy as np
 from .._checks import _check_int
 from . import metrics
 
-__all__ = ["BOX_SOURCES", "FIELD_SOURCES", "EvalSettings", "evaluate", "evaluate_item", "summarize"]
+__all__ = [
+    "BOX_SOURCES",
+    "FIELD_SOURCES",
+    "GT_BOX_KINDS",
+    "EvalSettings",
+    "evaluate",
+    "evaluate_item",
+    "gt_box",
+    "summarize",
+]
 
 #: Where the fields come from: the network, ground truth, ground truth plus noise.
 FIELD_SOURCES = ("model", "gt", "noisy")
@@ -69,6 +78,24 @@ def _score_pose(R, t, inst: Mapping[str, Any], points, diameter, symmetric, K) -
     }
 
 
+#: What an oracle box (``boxes="gt"``) was, by the name records give it in ``box``.
+GT_BOX_KINDS = {
+    "bbox_visib": "GT bbox_visib",
+    "bbox_obj": "GT bbox_obj",
+    "mask": "the rendered mask's box",
+    "model": "the projected model's box",
+}
+
+
+def gt_box(inst: Mapping[str, Any]) -> tuple[Any, str]:
+    """An instance's oracle box and where it came from (a ``GT_BOX_KINDS`` key): the annotation's
+    ``bbox_visib``, else the item's ``bbox`` (``bbox_obj``, or without ``scene_gt_info.json`` the
+    box of the rendered mask or of the projected model)."""
+    if inst.get("bbox_visib") is not None:
+        return inst["bbox_visib"], "bbox_visib"
+    return inst.get("bbox"), str(inst.get("bbox_source", "bbox_obj"))
+
+
 def evaluate_item(
     estimator, item: dict, points: np.ndarray, diameter: float, symmetric: bool
 ) -> dict[str, Any]:
@@ -79,7 +106,7 @@ def evaluate_item(
         "scene_id": int(item["scene_id"]),
         "im_id": int(item["im_id"]),
     }
-    roi = item.get("bbox_visib", item.get("bbox"))
+    roi, rec["box"] = gt_box(item)
     try:
         pose = estimator.estimate(item["image"], item["K"], roi=roi)
     except ValueError as e:
@@ -116,9 +143,8 @@ class _Frames:
             except (OSError, ValueError) as e:  # a missing / corrupt file: a record, not a crash
                 return {"scene_id": scene_id, "im_id": im_id, "error": str(e), "indices": idx}
             frame = it
-            inst = {k: it[k] for k in ("obj_id", "gt_id", "R", "t", "bbox") if k in it}
-            if "bbox_visib" in it:
-                inst["bbox_visib"] = it["bbox_visib"]
+            keys = ("obj_id", "gt_id", "R", "t", "bbox", "bbox_source", "bbox_visib")
+            inst = {k: it[k] for k in keys if k in it}
             if self.need_masks:
                 inst["mask_visib"] = it.get("mask_visib")
             inst["index"] = i
@@ -339,8 +365,7 @@ def _jobs(run: _FrameRun, settings: EvalSettings, detections) -> list[_Job]:
     fr = run.frame
     if settings.gt_fields or settings.boxes == "gt":
         return [
-            _Job(run, int(inst["obj_id"]), inst.get("bbox_visib", inst.get("bbox")), inst, None)
-            for inst in fr["instances"]
+            _Job(run, int(inst["obj_id"]), gt_box(inst)[0], inst, None) for inst in fr["instances"]
         ]
     jobs = []
     for obj in sorted({int(inst["obj_id"]) for inst in fr["instances"]}):
@@ -500,8 +525,9 @@ def evaluate(
             _run_gt_fields(jobs, settings, kp3d)
         else:
             _run_network(jobs, estimators or {})
+        gt_boxes = not settings.gt_fields and settings.boxes == "gt"
         for run in runs:
-            records += _score_frame(run, dataset, estimates)
+            records += _score_frame(run, dataset, estimates, gt_boxes=gt_boxes)
         bar.update(len(batch))
     bar.close()
     return records
@@ -541,8 +567,11 @@ def _estimate_rows(run: _FrameRun, obj: int, results: Sequence[_Result], estimat
     return good, errors
 
 
-def _score_frame(run: _FrameRun, dataset, estimates: list | None) -> list[dict[str, Any]]:
+def _score_frame(
+    run: _FrameRun, dataset, estimates: list | None, *, gt_boxes: bool = False
+) -> list[dict[str, Any]]:
     """Match a frame's estimates to its instances and score them; CSV rows into ``estimates``.
+    With ``gt_boxes`` each record names its instance's box source (``box``, see ``gt_box``).
 
     Greedy matching per object: the most confident estimate first, to its own instance (GT
     boxes, GT fields) if still free, else to the free instance it fits best (least ADD(-S)); an
@@ -574,12 +603,15 @@ def _score_frame(run: _FrameRun, dataset, estimates: list | None) -> list[dict[s
                 sc, match = min(cands, key=lambda c: c[0]["add_s_mm"])
             free = [f for f in free if f is not match]
             rec = {**base, "obj_id": obj, "gt_id": int(match["gt_id"]), **sc, "score": score}
+            if gt_boxes:
+                rec["box"] = gt_box(match)[1]
             recs.append({**rec, "R": row["R"].tolist(), "t": row["t"].tolist(), "time": frame_time})
         for inst in free:
             reason = errors.pop(0) if errors else "no detection for this object in this image"
             recs.append(
                 {
                     **base,
+                    **({"box": gt_box(inst)[1]} if gt_boxes else {}),
                     "obj_id": obj,
                     "gt_id": int(inst["gt_id"]),
                     "add_s": False,
