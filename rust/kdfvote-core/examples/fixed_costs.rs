@@ -122,7 +122,7 @@ fn main() {
         let ms = min_ms(
             || {
                 for _ in 0..k {
-                    let o = stride_order(4096);
+                    let o = stride_order(4096).unwrap();
                     let p: Vec<Point> = o.iter().map(|&i| points[i]).collect();
                     let r: Vec<f64> = o.iter().map(|&i| radii[i]).collect();
                     std::hint::black_box((p, r));
@@ -167,7 +167,7 @@ fn main() {
             21,
         );
         println!("{:<28} {ms:8.3} ms", "16 x candidate filter");
-        let o = stride_order(4096);
+        let o = stride_order(4096).unwrap();
         let p: Vec<Point> = o.iter().map(|&i| points[i]).collect();
         let r: Vec<f64> = o.iter().map(|&i| radii[i]).collect();
         let ms = min_ms(

@@ -14,7 +14,7 @@
 //! even when the voters are every mask pixel in row-major order. Partial counts are exact (f64),
 //! so `kdfvote.voting.reference` reproduces the schedule.
 
-use crate::alloc::try_vec;
+use crate::alloc::{try_vec, AllocError};
 use crate::error::VoteError;
 use crate::kernel::LANES;
 use crate::voters::Voters;
@@ -47,10 +47,12 @@ fn gcd(mut a: usize, mut b: usize) -> usize {
 }
 
 /// The visiting order of n voters: i -> (i · s) mod n with s ≈ 0.618 n coprime to n (a golden
-/// stride), a permutation that scatters neighbours.
-pub fn stride_order(n: usize) -> Vec<usize> {
+/// stride), a permutation that scatters neighbours. Its n indices are reserved fallibly, like
+/// the voters they order.
+pub fn stride_order(n: usize) -> Result<Vec<usize>, AllocError> {
+    let mut order = try_vec(n, "n_voters")?;
     if n == 0 {
-        return Vec::new();
+        return Ok(order);
     }
     let mut s = (((n as u128) * 0x9E37_79B9_7F4A_7C15u128) >> 64) as usize;
     s = s.max(1);
@@ -59,16 +61,15 @@ pub fn stride_order(n: usize) -> Vec<usize> {
     }
     // i · s mod n by repeated addition (no 128-bit division): acc < n and s < n, so no overflow.
     let mut acc = 0usize;
-    (0..n)
-        .map(|_| {
-            let i = acc;
-            acc += s;
-            if acc >= n {
-                acc -= n;
-            }
-            i
-        })
-        .collect()
+    order.extend((0..n).map(|_| {
+        let i = acc;
+        acc += s;
+        if acc >= n {
+            acc -= n;
+        }
+        i
+    }));
+    Ok(order)
 }
 
 thread_local! {
@@ -81,14 +82,18 @@ thread_local! {
 const CACHED_ORDER_MAX: usize = 1 << 16;
 
 /// `f` of [`stride_order`]`(n)`, built once per thread for consecutive calls with the same n.
-pub fn with_stride_order<R>(n: usize, f: impl FnOnce(&[usize]) -> R) -> R {
+/// An order that cannot be allocated is `f`'s error type's out-of-memory error.
+pub fn with_stride_order<R, E: From<AllocError>>(
+    n: usize,
+    f: impl FnOnce(&[usize]) -> Result<R, E>,
+) -> Result<R, E> {
     if n > CACHED_ORDER_MAX {
-        return f(&stride_order(n));
+        return f(&stride_order(n)?);
     }
     LAST_ORDER.with(|cell| {
         let mut order = cell.borrow_mut();
         if order.len() != n {
-            *order = stride_order(n);
+            *order = stride_order(n)?;
         }
         f(&order)
     })
@@ -195,13 +200,13 @@ mod tests {
     #[test]
     fn stride_order_is_a_permutation() {
         for n in [1usize, 2, 3, 4, 10, 64, 97, 4096, 15276] {
-            let mut o = stride_order(n);
+            let mut o = stride_order(n).unwrap();
             assert_eq!(o.len(), n);
             o.sort_unstable();
             assert!(o.iter().enumerate().all(|(i, &j)| i == j), "n = {n}");
         }
         // Neighbours in the order are far apart in the input.
-        let o = stride_order(1000);
+        let o = stride_order(1000).unwrap();
         assert!(o.windows(2).all(|w| w[0].abs_diff(w[1]) > 100));
     }
 
@@ -216,11 +221,8 @@ mod tests {
             CACHED_ORDER_MAX + 3,
             4096,
         ] {
-            assert_eq!(
-                with_stride_order(n, |o| o.to_vec()),
-                stride_order(n),
-                "n = {n}"
-            );
+            let cached = with_stride_order(n, |o| Ok::<_, AllocError>(o.to_vec()));
+            assert_eq!(cached, stride_order(n), "n = {n}");
         }
     }
 
@@ -234,7 +236,7 @@ mod tests {
             .iter()
             .map(|p| ((p[0] - k[0]).powi(2) + (p[1] - k[1]).powi(2)).sqrt())
             .collect();
-        let order = stride_order(points.len());
+        let order = stride_order(points.len()).unwrap();
         let p: Vec<Point> = order.iter().map(|&i| points[i]).collect();
         let r: Vec<f64> = order.iter().map(|&i| radii[i]).collect();
         let v = Voters::new(&p, &r, 0.4).unwrap();
