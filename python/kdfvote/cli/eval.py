@@ -237,7 +237,8 @@ def _oracle_label(records: list) -> str:
     if not counts:
         return "oracle boxes (GT)"
     if len(counts) == 1:
-        return f"oracle boxes ({GT_BOX_KINDS.get(*2 * [next(iter(counts))])})"
+        kind = next(iter(counts))
+        return f"oracle boxes ({GT_BOX_KINDS.get(kind, kind)})"
     parts = [f"{GT_BOX_KINDS.get(k, k)} for {n}" for k, n in counts.most_common()]
     return f"oracle boxes ({', '.join(parts)})"
 
