@@ -9,7 +9,14 @@ from conftest import require
 
 cv2 = require("cv2")
 
-from kdfvote.data.augment import augment, bbox_from_mask, crop_around, photometric  # noqa: E402
+from kdfvote.data.augment import (  # noqa: E402
+    PHOTOMETRIC_SETTINGS,
+    augment,
+    bbox_from_mask,
+    check_photometric,
+    crop_around,
+    photometric,
+)
 from kdfvote.geometry import random_rotation  # noqa: E402
 
 
@@ -158,6 +165,44 @@ class TestPhotometric:
             photometric(np.zeros((4, 4), np.uint8), np.random.default_rng())
         with pytest.raises(ValueError, match="blur_prob"):
             photometric(np.zeros((4, 4, 3), np.uint8), np.random.default_rng(), blur_prob=2)
+
+    def test_blur_sigma(self):
+        """A wider blur is blurrier; the defaults are PHOTOMETRIC_SETTINGS (the same stream)."""
+        img = np.random.default_rng(0).integers(0, 256, (48, 48, 3), dtype=np.uint8)
+        still = dict(brightness=0, contrast=0, saturation=0, hue=0, noise_std=(0, 0))
+
+        def roughness(sigma):
+            out = photometric(img, np.random.default_rng(1), blur_prob=1, blur_sigma=sigma, **still)
+            return float(np.abs(np.diff(out.astype(float), axis=1)).mean())
+
+        assert roughness((2.5, 3.0)) < 0.5 * roughness((0.3, 0.4))
+        rng_a, rng_b = np.random.default_rng(2), np.random.default_rng(2)
+        np.testing.assert_array_equal(
+            photometric(img, rng_a), photometric(img, rng_b, **PHOTOMETRIC_SETTINGS)
+        )
+
+    @pytest.mark.parametrize(
+        "bad, words",
+        [
+            ({"blur": 1}, r"unknown setting\(s\) \['blur'\]"),
+            ({"blur_sigma": (0, 1)}, "blur_sigma: expected 0 < min"),
+            ({"blur_sigma": 1.0}, "blur_sigma expected a \\(min, max\\) pair"),
+            ({"noise_std": (4, 2)}, "noise_std: expected 0 <= min <= max"),
+            ({"noise_std": (0, float("inf"))}, "noise_std"),
+            ({"hue": "0.1"}, "hue expected a number"),
+            ({"blur_prob": True}, "blur_prob expected a number"),
+            ({"blur_prob": 1.5}, "blur_prob: expected a probability"),
+            ([0.5], "expected a mapping"),
+        ],
+    )
+    def test_settings_are_checked_by_name(self, bad, words):
+        with pytest.raises(ValueError, match=f"^photometric: .*{words}"):
+            check_photometric(bad)
+
+    def test_settings_come_back_as_keywords(self):
+        assert check_photometric(None) == {}
+        got = check_photometric({"noise_std": [0, 12], "blur_prob": 0.7})
+        assert got == {"noise_std": (0, 12), "blur_prob": 0.7}
 
 
 def test_augment_deterministic_and_consistent():

@@ -93,6 +93,23 @@ class TestTrainingSet:
         ds.set_epoch(2)
         assert torch.equal(ds[5]["image"], a["image"])
 
+    def test_photometric_settings(self):
+        """The jitter's settings reach every sample: the same crops (the crop draws come first),
+        other colours; none of it at zero jitter; a bad setting is refused by name up front."""
+        plain = {"brightness": 0, "contrast": 0, "saturation": 0, "hue": 0, "blur_prob": 0}
+        still = T.KDFTrainingSet(
+            TinySource(), input_size=64, seed=1, photometric={**plain, "noise_std": [0, 0]}
+        )
+        noisy = T.KDFTrainingSet(
+            TinySource(), input_size=64, seed=1, photometric={**plain, "noise_std": [20, 20]}
+        )
+        a, b = still[3], noisy[3]
+        assert torch.equal(a["kdf"], b["kdf"]) and torch.equal(a["mask"], b["mask"])
+        step = (b["image"] - a["image"]) * 255
+        assert 12 < float(step.std()) < 25  # clipped at 0 and 255, so a little under 20
+        with pytest.raises(ValueError, match=r"photometric: unknown setting\(s\) \['blur'\]"):
+            T.KDFTrainingSet(TinySource(), input_size=64, photometric={"blur": 1})
+
     def test_no_augment_keeps_matching_sizes(self):
         src = TinySource(h=64, w=64)
         ds = T.KDFTrainingSet(src, input_size=64, augment=False)
@@ -216,6 +233,19 @@ class TestCli:
         assert cfg.max_steps == 5 and cfg.max_distance is None and cfg.augment is False
         assert cfg.symmetry_perms == [[1, 0]] and cfg.lr == 3e-4
         assert cfg.batch_size == T.TrainConfig().batch_size
+
+    def test_photometric_option(self, run4):
+        p = argparse.ArgumentParser()
+        C.add_arguments(p)
+        jitter = '{"blur_prob": 0.7, "noise_std": [0, 12]}'
+        cfg = C.config_from_args(p.parse_args(["--dataset", "toy", "--photometric", jitter]))
+        assert cfg.photometric == {"blur_prob": 0.7, "noise_std": [0, 12]}
+        assert C.config_from_args(p.parse_args([])).photometric is None
+        # a resumed run may change it (the data's look, not the model)
+        resumed = p.parse_args(["--resume", run4.checkpoint, "--photometric", jitter])
+        assert C.config_from_args(resumed).photometric["blur_prob"] == 0.7
+        with pytest.raises(SystemExit):
+            p.parse_args(["--photometric", "[0.7]"])
 
     def test_resume_takes_the_checkpoint_config(self, run4):
         s = run4

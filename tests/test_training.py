@@ -72,6 +72,9 @@ class TestTrainingNeverDestroysARun:
             {"input_size": 0},
             {"min_lr_ratio": 2.0},
             {"fps_keypoints": 0},
+            {"photometric": {"blur": 1.0}},
+            {"photometric": {"noise_std": [5, 1]}},
+            {"photometric": {"blur_prob": True}},
         ],
     )
     def test_a_bad_setting_fails_before_any_file_is_touched(self, tmp_path, bad):

@@ -181,6 +181,14 @@ def _model_options(fields: Iterable[str], backbones: Iterable[str]) -> list[tupl
             {"type": _json_dict, "help": 'efficientnet-lite0 decoder, e.g. {"out_stride": 2}'},
         ),
         (
+            "--photometric",
+            "photometric",
+            {
+                "type": _json_dict,
+                "help": 'photometric jitter, e.g. {"blur_prob": 0.7, "noise_std": [0, 12]}',
+            },
+        ),
+        (
             "--pretrained",
             "pretrained",
             {"help": "imagenet (efficientnet-lite0), a local ResNet state dict or a checkpoint"},

@@ -8,11 +8,21 @@ gives the same output. Pixel convention (see DESIGN.md): the centre of pixel ``[
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
 
-__all__ = ["augment", "bbox_from_mask", "crop_around", "photometric", "random_window", "warp_item"]
+__all__ = [
+    "PHOTOMETRIC_SETTINGS",
+    "augment",
+    "bbox_from_mask",
+    "check_photometric",
+    "crop_around",
+    "photometric",
+    "random_window",
+    "warp_item",
+]
 
 #: Keys resampled as images (bilinear) and as label maps (nearest) by :func:`crop_around`.
 _IMAGE_KEYS = ("image",)
@@ -247,14 +257,17 @@ def photometric(
     saturation: float = 0.25,
     hue: float = 0.03,
     blur_prob: float = 0.3,
+    blur_sigma: tuple[float, float] = (0.3, 1.2),
     noise_std: tuple[float, float] = (0, 8),
 ) -> np.ndarray:
     """Colour jitter, optional Gaussian blur and Gaussian noise on an RGB uint8 image.
 
     In this order: brightness (x factor in [1-b, 1+b]), contrast (blend with the mean grey by a
     factor in [1-c, 1+c]), saturation (blend with the grey image), hue (shift by up to ``hue`` of a
-    full turn), with probability ``blur_prob`` a Gaussian blur (sigma in [0.3, 1.2]), then
-    additive noise with a standard deviation uniform in ``noise_std`` (grey levels).
+    full turn), with probability ``blur_prob`` a Gaussian blur (sigma uniform in ``blur_sigma``,
+    pixels), then additive noise with a standard deviation uniform in ``noise_std`` (grey levels).
+    The keywords are :data:`PHOTOMETRIC_SETTINGS`; a training run takes them as
+    ``TrainConfig.photometric`` (``kdfvote train --photometric JSON``).
 
     Args:
         image: (H, W, 3) uint8 RGB.
@@ -277,15 +290,16 @@ def photometric(
             raise ValueError(f"{name}: expected a finite value >= 0, got {v!r}")
     if not 0 <= blur_prob <= 1:
         raise ValueError(f"blur_prob: expected a probability in [0, 1], got {blur_prob!r}")
-    n_lo, n_hi = (float(v) for v in noise_std)
-    if not 0 <= n_lo <= n_hi:
-        raise ValueError(f"noise_std: expected 0 <= min <= max, got {noise_std!r}")
+    n_lo, n_hi = _range(noise_std, "noise_std")
+    b_lo, b_hi = _range(blur_sigma, "blur_sigma")
+    if b_lo <= 0:
+        raise ValueError(f"blur_sigma: expected 0 < min <= max, got {blur_sigma!r}")
 
     # Draw every random number up front, always the same count, so the stream is reproducible.
     b, c, s = (float(v) for v in rng.uniform(-1.0, 1.0, size=3))
     h = float(rng.uniform(-hue, hue))
     do_blur = bool(rng.random() < blur_prob)
-    sigma = float(rng.uniform(0.3, 1.2))
+    sigma = float(rng.uniform(b_lo, b_hi))
     std = float(rng.uniform(n_lo, n_hi))
 
     x = img.astype(np.float32)
@@ -304,6 +318,58 @@ def photometric(
     if std > 0:
         x = x + rng.standard_normal(x.shape, dtype=np.float32) * np.float32(std)
     return np.clip(np.rint(x), 0, 255).astype(np.uint8)
+
+
+#: The keywords of :func:`photometric`, with their defaults.
+PHOTOMETRIC_SETTINGS: dict[str, Any] = {
+    "brightness": 0.25,
+    "contrast": 0.25,
+    "saturation": 0.25,
+    "hue": 0.03,
+    "blur_prob": 0.3,
+    "blur_sigma": (0.3, 1.2),
+    "noise_std": (0, 8),
+}
+
+
+def _range(v: Any, name: str) -> tuple[float, float]:
+    """A (min, max) pair of finite numbers with 0 <= min <= max."""
+    try:
+        lo, hi = (float(x) for x in v)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}: expected a (min, max) pair of numbers, got {v!r}") from None
+    if not (np.isfinite(lo) and np.isfinite(hi) and 0 <= lo <= hi):
+        raise ValueError(f"{name}: expected 0 <= min <= max, finite, got {v!r}")
+    return lo, hi
+
+
+def check_photometric(settings: Any, arg: str = "photometric") -> dict[str, Any]:
+    """``settings`` as :func:`photometric` keywords (a copy), checked before any image is made:
+    a mapping of :data:`PHOTOMETRIC_SETTINGS` names; ranges as 2-element lists or tuples. An
+    unknown name or a bad value is a ``ValueError`` naming ``arg`` and the setting."""
+    if settings is None:
+        return {}
+    if not isinstance(settings, Mapping):
+        raise ValueError(f"{arg}: expected a mapping of photometric settings, got {settings!r}")
+    unknown = sorted(set(settings) - set(PHOTOMETRIC_SETTINGS))
+    if unknown:
+        raise ValueError(
+            f"{arg}: unknown setting(s) {unknown}; expected some of {list(PHOTOMETRIC_SETTINGS)}"
+        )
+    out: dict[str, Any] = {
+        k: tuple(v) if isinstance(v, (list, tuple)) else v for k, v in settings.items()
+    }
+    for k, v in out.items():
+        if isinstance(PHOTOMETRIC_SETTINGS[k], tuple) != isinstance(v, tuple) or (
+            not isinstance(v, tuple) and (isinstance(v, bool) or not isinstance(v, (int, float)))
+        ):
+            want = "a (min, max) pair" if isinstance(PHOTOMETRIC_SETTINGS[k], tuple) else "a number"
+            raise ValueError(f"{arg}: {k} expected {want}, got {v!r}")
+    try:  # the values' own checks, on a tiny image
+        photometric(np.zeros((2, 2, 3), np.uint8), np.random.default_rng(0), **out)
+    except ValueError as e:
+        raise ValueError(f"{arg}: {e}") from None
+    return out
 
 
 def augment(item: dict[str, Any], out_size: int | tuple[int, int], rng: np.random.Generator):

@@ -98,6 +98,9 @@ class TrainConfig:
         symmetry_perms: (P, K) keypoint permutations for an object with discrete symmetries (the
             identity is added if missing); None: no symmetry (or the source's ``symmetry_perms``).
         augment: random crops and photometric augmentation.
+        photometric: the photometric jitter's settings (``kdfvote.data.augment.
+            PHOTOMETRIC_SETTINGS`` names, e.g. ``{"blur_prob": 0.7, "noise_std": [0, 12]}``);
+            None: its defaults. A resumed run may change them.
         num_workers: DataLoader worker processes (forked on Linux).
         log_every: write a metrics line every this many steps (and at the last step).
         checkpoint_every: write the checkpoint every this many steps (and at the end); 0: only at
@@ -156,6 +159,7 @@ class TrainConfig:
     dice_weight: float = 0.0
     symmetry_perms: list[list[int]] | None = None
     augment: bool = True
+    photometric: dict[str, Any] | None = None
     num_workers: int = 2
     log_every: int = 10
     checkpoint_every: int = 1000
@@ -261,6 +265,10 @@ def _check_data(c: TrainConfig, need_data: bool) -> None:
     _want_int(c, "obj_id", 0, optional=True)
     _want_int(c, "fps_keypoints", 3)
     _want_int(c, "scene_size", 16, 16384, optional=True)
+    if c.photometric is not None:
+        from ..data.augment import check_photometric
+
+        check_photometric(c.photometric)
     _check_mesh_data(c, need_data)
 
 

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import importlib
 import random
+from collections.abc import Mapping
 from typing import Any, Protocol
 
 import numpy as np
@@ -54,6 +55,8 @@ class KDFTrainingSet(Dataset):
             ``photometric`` jitter per sample. Without it an image of the input size is used as is,
             any other is centre-cropped around the object (``crop_around(item, size, None)``).
         seed: seeds the per-sample generators.
+        photometric: ``kdfvote.data.augment.photometric`` settings (``PHOTOMETRIC_SETTINGS``
+            names) for the jitter; None: its defaults.
 
     ``ds[i]`` (epoch ``ds.epoch``, default 0) or ``ds[(epoch, i)]`` is a dict: ``image`` (3, H, W)
     float32 in [0, 1], ``kdf`` (K, H, W) float32 encoded t, ``mask`` (H, W) float32 0/1,
@@ -71,7 +74,10 @@ class KDFTrainingSet(Dataset):
         seed: int = 0,
         field: str = "distance",
         crop: str = "object",
+        photometric: Mapping[str, Any] | None = None,
     ) -> None:
+        self._aug = importlib.import_module("kdfvote.data.augment")
+        self.photometric = self._aug.check_photometric(photometric)
         if field not in FIELDS:
             raise ValueError(f"field: expected one of {sorted(FIELDS)}, got {field!r}")
         if crop not in ("object", "window"):
@@ -87,7 +93,6 @@ class KDFTrainingSet(Dataset):
         self.augment = bool(augment)
         self.seed = int(seed)
         self.epoch = 0
-        self._aug = importlib.import_module("kdfvote.data.augment")
 
     def __len__(self) -> int:
         return len(self.source)
@@ -117,7 +122,7 @@ class KDFTrainingSet(Dataset):
         if "crop" in item and np.shape(item["image"])[:2] == (h, w):
             # already a crop at the input size (ObjectCrops renders through the crop's camera)
             if self.augment:
-                item["image"] = self._aug.photometric(item["image"], rng)
+                item["image"] = self._aug.photometric(item["image"], rng, **self.photometric)
             return item
         box = item.get("bbox")
         if not np.any(item["mask"]) and (box is None or min(np.ravel(box)[2:4]) <= 0):
@@ -126,10 +131,10 @@ class KDFTrainingSet(Dataset):
             item["bbox"] = np.array([0.0, 0.0, iw, ih])
         if self.augment and self.crop == "window":
             item = self._aug.random_window(item, self._out_size(), rng)
-            item["image"] = self._aug.photometric(item["image"], rng)
+            item["image"] = self._aug.photometric(item["image"], rng, **self.photometric)
         elif self.augment:
             item = self._aug.crop_around(item, self._out_size(), rng)
-            item["image"] = self._aug.photometric(item["image"], rng)
+            item["image"] = self._aug.photometric(item["image"], rng, **self.photometric)
         elif np.shape(item["image"])[:2] != (h, w):
             item = self._aug.crop_around(item, self._out_size(), None)
         return item

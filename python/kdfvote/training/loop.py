@@ -207,6 +207,7 @@ def _setup(config: TrainConfig, source: Source | None) -> _Run:
         seed=config.seed,
         field=config.field,
         crop=config.crop,
+        photometric=config.photometric,
     )
     n = len(dataset)
     steps_per_epoch = n // config.batch_size
