@@ -42,6 +42,12 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 LMO_IDS = (1, 5, 6, 8, 9, 10, 11, 12)
+#: The photometric jitter of the recipe since run 5's step 5200 (docs/training.md): more blur,
+#: noise and colour than the defaults, which the real LM-O crops answered at once.
+PHOTOMETRIC = (
+    '{"brightness": 0.4, "contrast": 0.4, "saturation": 0.4, "hue": 0.05, "blur_prob": 0.8, '
+    '"blur_sigma": [0.4, 2.0], "noise_std": [0, 12]}'
+)
 HOLD_OUT_EVERY = 8  # every eighth photograph (sorted by name) is held out for tests
 CPU_BATCH, CPU_LR = 16, 1e-3  # the CPU runs' batch and peak rate
 
@@ -72,7 +78,7 @@ def train_args(data: Path, run_dir: Path, a: argparse.Namespace, lr: float) -> l
         *("--K", "572.4114,573.57043,325.2611,242.04899", "--size", "640x480"),
         *("--distance", "500,1300", "--inplane", "45", "--backgrounds", str(data / "backgrounds")),
         *("--input-size", "128", "--batch-size", str(a.batch_size)),
-        *("--decoder", '{"coords": true}'),
+        *("--decoder", '{"coords": true}', "--photometric", PHOTOMETRIC),
         *("--pretrained", str(a.start), "--n", str(a.n), "--lr", f"{lr:g}"),
         *("--warmup", str(a.warmup), "--workers", str(a.workers), "--device", a.device),
         *("--seed", str(a.seed), "--log-every", "10", "--no-progress", "--out", str(run_dir)),
@@ -86,7 +92,11 @@ def loader_rate(config, seconds: float) -> float:
     from kdfvote.training.dataset import KDFTrainingSet, make_source, worker_init
 
     ds = KDFTrainingSet(
-        make_source(config), input_size=config.input_size, seed=config.seed, crop=config.crop
+        make_source(config),
+        input_size=config.input_size,
+        seed=config.seed,
+        crop=config.crop,
+        photometric=config.photometric,
     )
     loader = DataLoader(
         ds,
