@@ -51,6 +51,8 @@ def training_facts(meta: dict, logs: list[Path] | None) -> dict:
         "distance_mm": config.get("distance"),
         "inplane_deg": config.get("inplane_deg", 180.0),
         "min_elevation_deg": config.get("min_elevation_deg", 0.0),
+        # the last run's jitter (None: photometric's defaults); earlier runs are in the docs
+        "photometric": config.get("photometric"),
         "input_size": config.get("input_size"),
         "machine": f"{platform.machine()}, 2 CPU cores, float32",
     }
