@@ -33,6 +33,7 @@ def accuracies(root: Path, errors: list[float], every: int, seed: int = 0) -> di
     from kdfvote.data.augment import crop_around
     from kdfvote.data.bop import BOPDataset
     from kdfvote.evaluation.metrics import LMO_SYMMETRIC_IDS, add_s
+    from kdfvote.evaluation.run import gt_box
     from kdfvote.geometry import project
     from kdfvote.geometry.pnp import solve_pnp
     from kdfvote.pipeline import PoseEstimator
@@ -45,7 +46,7 @@ def accuracies(root: Path, errors: list[float], every: int, seed: int = 0) -> di
         it = ds[i]
         obj = int(it["obj_id"])
         kp3 = est.for_object(obj).keypoints_3d
-        box = it.get("bbox_visib", it["bbox"])
+        box = gt_box(it)[0]  # the evaluation's oracle box
         if box[2] <= 0 or box[3] <= 0:  # not visible at all: no crop, counts as wrong
             for e in errors:
                 hits[e][obj].append(False)

@@ -8,6 +8,7 @@ gives the same output. Pixel convention (see DESIGN.md): the centre of pixel ``[
 
 from __future__ import annotations
 
+import inspect
 from collections.abc import Mapping
 from typing import Any
 
@@ -320,15 +321,11 @@ def photometric(
     return np.clip(np.rint(x), 0, 255).astype(np.uint8)
 
 
-#: The keywords of :func:`photometric`, with their defaults.
+#: The keywords of :func:`photometric`, with their defaults (read from its signature).
 PHOTOMETRIC_SETTINGS: dict[str, Any] = {
-    "brightness": 0.25,
-    "contrast": 0.25,
-    "saturation": 0.25,
-    "hue": 0.03,
-    "blur_prob": 0.3,
-    "blur_sigma": (0.3, 1.2),
-    "noise_std": (0, 8),
+    name: p.default
+    for name, p in inspect.signature(photometric).parameters.items()
+    if p.kind is inspect.Parameter.KEYWORD_ONLY
 }
 
 
@@ -360,10 +357,10 @@ def check_photometric(settings: Any, arg: str = "photometric") -> dict[str, Any]
         k: tuple(v) if isinstance(v, (list, tuple)) else v for k, v in settings.items()
     }
     for k, v in out.items():
-        if isinstance(PHOTOMETRIC_SETTINGS[k], tuple) != isinstance(v, tuple) or (
-            not isinstance(v, tuple) and (isinstance(v, bool) or not isinstance(v, (int, float)))
-        ):
-            want = "a (min, max) pair" if isinstance(PHOTOMETRIC_SETTINGS[k], tuple) else "a number"
+        pair = isinstance(PHOTOMETRIC_SETTINGS[k], tuple)
+        number = isinstance(v, (int, float)) and not isinstance(v, bool)
+        if not (isinstance(v, tuple) if pair else number):
+            want = "a (min, max) pair" if pair else "a number"
             raise ValueError(f"{arg}: {k} expected {want}, got {v!r}")
     try:  # the values' own checks, on a tiny image
         photometric(np.zeros((2, 2, 3), np.uint8), np.random.default_rng(0), **out)
