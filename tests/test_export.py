@@ -153,7 +153,9 @@ class TestOnnx:
             [helper.make_tensor_value_info("image", TensorProto.FLOAT, [1])],
             [helper.make_tensor_value_info("kdf", TensorProto.FLOAT, [1])],
         )
-        onnx.save(helper.make_model(g), tmp_path / "plain.onnx")
+        # a released opset: onnx's default can be one that onnxruntime does not load yet
+        model = helper.make_model(g, opset_imports=[helper.make_opsetid("", 17)])
+        onnx.save(model, tmp_path / "plain.onnx")
         with pytest.raises(ValueError, match="no kdfvote metadata"):
             OnnxKDFNet(tmp_path / "plain.onnx")
 
