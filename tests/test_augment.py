@@ -11,10 +11,12 @@ cv2 = require("cv2")
 
 from kdfvote.data.augment import (  # noqa: E402
     PHOTOMETRIC_SETTINGS,
+    at_sensor_resolution,
     augment,
     bbox_from_mask,
     check_photometric,
     crop_around,
+    crop_scale,
     photometric,
 )
 from kdfvote.geometry import random_rotation  # noqa: E402
@@ -203,6 +205,66 @@ class TestPhotometric:
         assert check_photometric(None) == {}
         got = check_photometric({"noise_std": [0, 12], "blur_prob": 0.7})
         assert got == {"noise_std": (0, 12), "blur_prob": 0.7}
+
+
+class TestAtSensorResolution:
+    """A sharp crop shown as a coarser camera would give it, the jitter applied at its grain."""
+
+    def _edge(self, size=96):
+        img = np.zeros((size, size, 3), np.uint8)
+        img[:, 50:] = 200  # a vertical step edge between columns 49 and 50 (off the 3 px grid)
+        return img
+
+    def test_coarser_camera_blurs_edges_in_place(self):
+        img = self._edge()
+        sharp, soft = at_sensor_resolution(img, 1.0), at_sensor_resolution(img, 3.0)
+        np.testing.assert_array_equal(sharp, img)  # the camera's own resolution: unchanged
+        ramp = lambda x: int(np.sum((x[48, :, 0] > 10) & (x[48, :, 0] < 190)))  # noqa: E731
+        assert ramp(img) == 0 and ramp(soft) >= 4  # the step now spans sensor pixels
+        # the two resizes are inverse maps: the edge stays where it was
+        profile = soft[48, :, 0].astype(float)
+        assert int(np.argmax(profile >= 100)) == 50  # half-way up where the step was
+        assert profile[:40].mean() < 2 and abs(profile[60:].mean() - 200) < 2
+
+    def test_jitter_runs_at_the_sensor_grain(self):
+        seen = []
+
+        def jitter(x):
+            seen.append(x.shape)
+            return x + np.uint8(1)
+
+        out = at_sensor_resolution(self._edge(), 2.0, jitter)
+        assert seen == [(48, 48, 3)] and out.shape == (96, 96, 3)
+        assert int(out[0, 0, 0]) == 1  # the jitter's change came back up
+        # noise drawn at the sensor's grain is correlated across neighbouring crop pixels
+        rng = np.random.default_rng(0)
+        noisy = at_sensor_resolution(
+            np.full((96, 96, 3), 128, np.uint8),
+            3.0,
+            lambda x: photometric(x, rng, blur_prob=0, noise_std=(20, 20)),
+        ).astype(float)[..., 0]
+        a, b = noisy[:, :-1].ravel() - 128, noisy[:, 1:].ravel() - 128
+        assert np.corrcoef(a, b)[0, 1] > 0.5
+        seen.clear()
+        at_sensor_resolution(self._edge(), 0.5, jitter)  # a finer camera: jitter at crop size
+        assert seen == [(96, 96, 3)]
+
+    def test_bad_input(self):
+        with pytest.raises(ValueError, match="scale: expected a finite number > 0"):
+            at_sensor_resolution(self._edge(), 0.0)
+        with pytest.raises(ValueError, match="scale"):
+            at_sensor_resolution(self._edge(), float("nan"))
+        with pytest.raises(ValueError, match=r"image: expected \(H, W, 3\) uint8"):
+            at_sensor_resolution(np.zeros((8, 8), np.uint8), 2.0)
+
+    def test_crop_scale(self):
+        assert crop_scale([[2.5, 0, 10], [0, 2.5, -3]]) == pytest.approx(2.5)
+        c, s = np.cos(0.3), np.sin(0.3)
+        assert crop_scale([[2 * c, -2 * s, 0], [2 * s, 2 * c, 0]]) == pytest.approx(2.0)
+        with pytest.raises(ValueError, match=r"crop: expected a finite \(2, 3\) affine"):
+            crop_scale(np.eye(3))
+        with pytest.raises(ValueError, match="crop: expected an invertible affine"):
+            crop_scale([[0, 0, 1], [0, 0, 1]])
 
 
 def test_augment_deterministic_and_consistent():

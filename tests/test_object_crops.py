@@ -252,6 +252,34 @@ def test_lmo_meshes_in_crops():
     assert ds.meshes[5].diameter == pytest.approx(info["5"]["diameter"], rel=0.02)
 
 
+def test_training_set_at_sensor_resolution(two_boxes):
+    """``sensor_resolution``: a far object's crop (few sensor pixels, enlarged) comes softer, with
+    the same fields and mask; a near one, shrunk from a finer view, comes as rendered."""
+    require("torch")
+    from kdfvote.data.augment import crop_scale
+    from kdfvote.training.dataset import KDFTrainingSet
+
+    meshes, kps = two_boxes
+    for distance, enlarged in (((2200, 2400), True), ((250, 260), False)):
+        ds = ObjectCrops(meshes, kps, 2, size=64, distance=distance, seed=3)
+        assert (crop_scale(ds[0]["crop"]) > 1.5) is enlarged
+        plain = KDFTrainingSet(ds, input_size=64, augment=False)[0]
+        camera = KDFTrainingSet(ds, input_size=64, augment=False, sensor_resolution=True)[0]
+        for key in ("kdf", "mask"):
+            assert torch_equal(plain[key], camera[key]), key
+        detail = [np.abs(np.diff(x["image"].numpy(), axis=2)).mean() for x in (plain, camera)]
+        if enlarged:
+            assert detail[1] < 0.8 * detail[0]
+        else:
+            assert torch_equal(plain["image"], camera["image"])
+
+
+def torch_equal(a, b) -> bool:
+    import torch
+
+    return bool(torch.equal(a, b))
+
+
 def test_train_mesh_end_to_end(tmp_path):
     """`kdfvote train --mesh a.ply --mesh b.obj ...` trains one network for both, which then
     predicts each object's fields."""
@@ -277,10 +305,12 @@ def test_train_mesh_end_to_end(tmp_path):
             "--backgrounds", str(bg), "--inplane", "45",
             "--n", "8", "--input-size", "32", "--batch-size", "4",
             "--steps", "2", "--workers", "0", "--out", str(out), "--no-progress",
+            "--sensor-resolution",
         ]
     )  # fmt: skip
     assert code == 0
     net = load_model(out / "checkpoint.pt")
+    assert net.checkpoint_meta["config"]["sensor_resolution"] is True
     assert net.backbone_name == "efficientnet-lite0" and net.obj_ids == [3, 7]
     assert net.checkpoint_meta["config"]["pretrained"] == "imagenet"
     assert net.checkpoint_meta["config"]["inplane_deg"] == 45.0

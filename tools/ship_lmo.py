@@ -3,6 +3,8 @@ of their meshes only) into the shipped ``pretrained/lmo.pt`` and ``lmo.onnx``.
 
     python tools/ship_lmo.py runs/lmo3/checkpoint.pt --log runs/lmo/metrics.jsonl \
         runs/lmo2/metrics.jsonl runs/lmo3/metrics.jsonl
+    python tools/ship_lmo.py runs/lmo6/checkpoint.pt --continues python/kdfvote/pretrained/lmo.pt \
+        --log runs/lmo6/metrics.jsonl     # the earlier runs' facts from the shipped weights
 
 1. writes the weights (:func:`kdfvote.weights.save_weights`, float16; the network has no tensor
    large enough for int8) with the training facts in ``meta["trained"]`` (steps, images, wall time
@@ -24,9 +26,23 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def training_facts(meta: dict, logs: list[Path] | None) -> dict:
+def earlier_facts(path: Path | None) -> dict:
+    """The ``trained`` facts of the weights the logged runs started from (``--continues``):
+    steps, steps per run, images and hours that no log on this machine may still hold."""
+    if path is None:
+        return {}
+    from kdfvote.model import load_model
+
+    trained = load_model(path).checkpoint_meta.get("trained") or {}
+    if not trained.get("steps_per_run"):
+        raise SystemExit(f"--continues: {path} records no training runs (meta['trained'])")
+    return trained
+
+
+def training_facts(meta: dict, logs: list[Path] | None, earlier: dict | None = None) -> dict:
     """What ``meta["trained"]`` records: steps and time summed over the runs' logs (a first run
-    and those that started from its weights, in order), the data and its stated ranges."""
+    and those that started from its weights, in order) after the ``earlier`` runs' facts, the
+    data and its stated ranges."""
     sys.path.insert(0, str(ROOT / "tools"))
     from ship_swab import log_facts
 
@@ -35,16 +51,20 @@ def training_facts(meta: dict, logs: list[Path] | None) -> dict:
     config = meta.get("config") or {}
     batch = int(config.get("batch_size", 0))
     from_log = log_facts(logs, batch)
+    before = earlier or {}
     steps = int(from_log.get("steps") or meta.get("step") or 0)
+    runs = from_log.get("steps_per_run", [steps])
+    images = int(from_log.get("images") or batch * steps)
+    hours = from_log.get("train_hours_from_log", 0.0)
     photos = config.get("backgrounds")
     n_photos = len(PhotoBackgrounds(photos)) if photos and Path(photos).is_dir() else 0
     if not n_photos:  # trained elsewhere (tools/train_gpu.py): the count the last weights recorded
         n_photos = int(((meta.get("trained") or {}).get("photographs")) or 0)
     return {
-        "steps": steps,
-        "steps_per_run": from_log.get("steps_per_run", [steps]),
-        "images": int(from_log.get("images") or batch * steps),
-        "wall_h": round(from_log.get("train_hours_from_log", 0.0), 2),
+        "steps": int(before.get("steps", 0)) + steps,
+        "steps_per_run": [*before.get("steps_per_run", []), *runs],
+        "images": int(before.get("images", 0)) + images,
+        "wall_h": round(float(before.get("wall_h", 0.0)) + hours, 2),
         "data": f"renders of the eight LM-O meshes (models/) over {n_photos} real photographs "
         "(of shared/data/backgrounds), poses from stated ranges; no LM-O or LINEMOD frame",
         "photographs": n_photos,
@@ -53,6 +73,7 @@ def training_facts(meta: dict, logs: list[Path] | None) -> dict:
         "min_elevation_deg": config.get("min_elevation_deg", 0.0),
         # the last run's jitter (None: photometric's defaults); earlier runs are in the docs
         "photometric": config.get("photometric"),
+        "sensor_resolution": bool(config.get("sensor_resolution", False)),
         "input_size": config.get("input_size"),
         "machine": f"{platform.machine()}, 2 CPU cores, float32",
     }
@@ -79,15 +100,24 @@ def main(argv=None) -> int:
     p.add_argument(
         "--log", type=Path, nargs="+", default=None, help="the runs' metrics.jsonl, in order"
     )
+    p.add_argument(
+        "--continues",
+        type=Path,
+        default=None,
+        metavar="WEIGHTS",
+        help="the shipped weights the first logged run started from (its recorded runs come "
+        "first; read before --out is replaced, so run once per new run)",
+    )
     p.add_argument("--out", type=Path, default=ROOT / "python/kdfvote/pretrained/lmo.pt")
     args = p.parse_args(argv)
+    earlier = earlier_facts(args.continues)
     from kdfvote.model import load_model
     from kdfvote.weights import save_weights
 
     model = load_model(args.checkpoint)
     meta = dict(model.checkpoint_meta)
     meta["object"] = dict(meta["object"], name="lmo")
-    meta["trained"] = training_facts(meta, args.log)
+    meta["trained"] = training_facts(meta, args.log, earlier)
     meta["config"] = portable(meta.get("config") or {})
     save_weights(args.out, model, meta, int8=False)
     print(f"wrote {args.out} ({args.out.stat().st_size / 1e6:.1f} MB)")

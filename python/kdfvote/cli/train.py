@@ -247,6 +247,12 @@ _FLAGS = [
     ("--no-augment", "augment", False, "no random crops / photometric augmentation"),
     ("--no-amp", "amp", False, "float32 only: no fp16 autocast on CUDA, no bf16 on the CPU"),
     ("--deterministic", "deterministic", True, "deterministic cuDNN kernels on CUDA"),
+    (
+        "--sensor-resolution",
+        "sensor_resolution",
+        True,
+        "--mesh: crops at the resolution the camera K sees them, jitter included",
+    ),
     ("--no-progress", "progress", False, "no progress bar"),
     ("--no-sync-bn", "sync_bn", False, "under torchrun: per-rank BatchNorm statistics"),
     ("--overwrite", "overwrite", True, "replace a run already in --out (default: refuse)"),

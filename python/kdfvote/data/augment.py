@@ -9,17 +9,19 @@ gives the same output. Pixel convention (see DESIGN.md): the centre of pixel ``[
 from __future__ import annotations
 
 import inspect
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import numpy as np
 
 __all__ = [
     "PHOTOMETRIC_SETTINGS",
+    "at_sensor_resolution",
     "augment",
     "bbox_from_mask",
     "check_photometric",
     "crop_around",
+    "crop_scale",
     "photometric",
     "random_window",
     "warp_item",
@@ -303,7 +305,7 @@ def photometric(
     sigma = float(rng.uniform(b_lo, b_hi))
     std = float(rng.uniform(n_lo, n_hi))
 
-    x = img.astype(np.float32)
+    x: np.ndarray = img.astype(np.float32)  # stays float32: Python scalars do not widen it
     x *= 1.0 + brightness * b
     grey = x @ np.array([0.299, 0.587, 0.114], dtype=np.float32)
     x = (x - float(grey.mean())) * (1.0 + contrast * c) + float(grey.mean())
@@ -319,6 +321,53 @@ def photometric(
     if std > 0:
         x = x + rng.standard_normal(x.shape, dtype=np.float32) * np.float32(std)
     return np.clip(np.rint(x), 0, 255).astype(np.uint8)
+
+
+def crop_scale(crop: Any) -> float:
+    """How many crop pixels one pixel of the source image spans: ``sqrt(|det|)`` of the crop's
+    (2, 3) affine (``x' = A x + t``)."""
+    a = np.asarray(crop, dtype=np.float64)
+    if a.shape != (2, 3) or not np.all(np.isfinite(a)):
+        raise ValueError(f"crop: expected a finite (2, 3) affine, got {a.shape}")
+    det = abs(float(np.linalg.det(a[:, :2])))
+    if det <= 0:
+        raise ValueError("crop: expected an invertible affine, got a singular one")
+    return float(np.sqrt(det))
+
+
+def at_sensor_resolution(
+    image: np.ndarray, scale: float, jitter: Callable[[np.ndarray], np.ndarray] | None = None
+) -> np.ndarray:
+    """``image`` as a camera ``scale`` times coarser than it gives it once cropped and enlarged.
+
+    A crop rendered directly at the network's resolution (``ObjectCrops``) is sharp; the same
+    object in a photograph covers fewer sensor pixels, which the estimator's crop enlarges. So the
+    image is shrunk by ``scale`` (an area average: a sensor pixel integrates its patch),
+    ``jitter`` runs there (blur and noise get the sensor's grain, not the crop's), and the result
+    is enlarged back with the bilinear interpolation of :func:`crop_around`. The two resizes are
+    each other's inverse map, so keypoints and masks stay where they are. ``scale <= 1`` (a crop
+    shrunk from a finer camera): ``jitter`` at the image's own size.
+
+    Args:
+        image: (H, W, 3) uint8.
+        scale: crop pixels per sensor pixel (:func:`crop_scale` of the item's ``crop``).
+        jitter: applied at the sensor's resolution (e.g. :func:`photometric` with a generator);
+            None: resampling only.
+    """
+    img = np.asarray(image)
+    if img.ndim != 3 or img.shape[2] != 3 or img.dtype != np.uint8:
+        raise ValueError(f"image: expected (H, W, 3) uint8, got {img.shape} {img.dtype}")
+    if not (isinstance(scale, (int, float, np.floating)) and np.isfinite(scale) and scale > 0):
+        raise ValueError(f"scale: expected a finite number > 0, got {scale!r}")
+    h, w = img.shape[:2]
+    small = (max(4, round(w / scale)), max(4, round(h / scale)))
+    if scale <= 1 or small[0] >= w:
+        return jitter(img) if jitter is not None else img.copy()
+    cv2 = _cv2()
+    x = cv2.resize(img, small, interpolation=cv2.INTER_AREA)
+    if jitter is not None:
+        x = jitter(x)
+    return cv2.resize(x, (w, h), interpolation=cv2.INTER_LINEAR)
 
 
 #: The keywords of :func:`photometric`, with their defaults (read from its signature).

@@ -101,6 +101,10 @@ class TrainConfig:
         photometric: the photometric jitter's settings (``kdfvote.data.augment.
             PHOTOMETRIC_SETTINGS`` names, e.g. ``{"blur_prob": 0.7, "noise_std": [0, 12]}``);
             None: its defaults. A resumed run may change them.
+        sensor_resolution: show crops rendered at the input size (``--mesh``) at the resolution
+            the camera ``K`` would see them, jitter included
+            (``kdfvote.data.augment.at_sensor_resolution``): a far object's crop is enlarged
+            from few pixels, as the estimator's crop of a photograph is.
         num_workers: DataLoader worker processes (forked on Linux).
         log_every: write a metrics line every this many steps (and at the last step).
         checkpoint_every: write the checkpoint every this many steps (and at the end); 0: only at
@@ -160,6 +164,7 @@ class TrainConfig:
     symmetry_perms: list[list[int]] | None = None
     augment: bool = True
     photometric: dict[str, Any] | None = None
+    sensor_resolution: bool = False
     num_workers: int = 2
     log_every: int = 10
     checkpoint_every: int = 1000

@@ -57,6 +57,11 @@ class KDFTrainingSet(Dataset):
         seed: seeds the per-sample generators.
         photometric: ``kdfvote.data.augment.photometric`` settings (``PHOTOMETRIC_SETTINGS``
             names) for the jitter; None: its defaults.
+        sensor_resolution: for items already cropped at the input size (``ObjectCrops``: a
+            ``crop`` affine and an image of the input size), show each at the resolution its
+            camera would have seen it, the jitter applied there
+            (``kdfvote.data.augment.at_sensor_resolution``, augmenting or not). Other items are
+            cut from a camera's own image, which has its resolution already.
 
     ``ds[i]`` (epoch ``ds.epoch``, default 0) or ``ds[(epoch, i)]`` is a dict: ``image`` (3, H, W)
     float32 in [0, 1], ``kdf`` (K, H, W) float32 encoded t, ``mask`` (H, W) float32 0/1,
@@ -75,6 +80,7 @@ class KDFTrainingSet(Dataset):
         field: str = "distance",
         crop: str = "object",
         photometric: Mapping[str, Any] | None = None,
+        sensor_resolution: bool = False,
     ) -> None:
         self._aug = importlib.import_module("kdfvote.data.augment")
         self.photometric = self._aug.check_photometric(photometric)
@@ -91,6 +97,7 @@ class KDFTrainingSet(Dataset):
             raise ValueError(f"input_size: expected positive sizes, got {input_size}")
         self.r = _kdf.radius_for_size(*self.input_size) if r is None else float(r)
         self.augment = bool(augment)
+        self.sensor_resolution = bool(sensor_resolution)
         self.seed = int(seed)
         self.epoch = 0
 
@@ -112,6 +119,9 @@ class KDFTrainingSet(Dataset):
                 return v
         return None
 
+    def _jitter(self, rng: np.random.Generator):
+        return lambda image: self._aug.photometric(image, rng, **self.photometric)
+
     def _out_size(self) -> int | tuple[int, int]:
         h, w = self.input_size
         return h if h == w else (w, h)  # crop_around takes an int or (W, H)
@@ -121,8 +131,12 @@ class KDFTrainingSet(Dataset):
         h, w = self.input_size
         if "crop" in item and np.shape(item["image"])[:2] == (h, w):
             # already a crop at the input size (ObjectCrops renders through the crop's camera)
-            if self.augment:
-                item["image"] = self._aug.photometric(item["image"], rng, **self.photometric)
+            jitter = self._jitter(rng) if self.augment else None
+            if self.sensor_resolution:
+                scale = self._aug.crop_scale(item["crop"])
+                item["image"] = self._aug.at_sensor_resolution(item["image"], scale, jitter)
+            elif jitter is not None:
+                item["image"] = jitter(item["image"])
             return item
         box = item.get("bbox")
         if not np.any(item["mask"]) and (box is None or min(np.ravel(box)[2:4]) <= 0):

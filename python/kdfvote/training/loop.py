@@ -208,6 +208,7 @@ def _setup(config: TrainConfig, source: Source | None) -> _Run:
         field=config.field,
         crop=config.crop,
         photometric=config.photometric,
+        sensor_resolution=config.sensor_resolution,
     )
     n = len(dataset)
     steps_per_epoch = n // config.batch_size
