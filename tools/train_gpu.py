@@ -15,8 +15,8 @@ There (one command; carry ``.gpu`` and ``python/kdfvote/_core.abi3.so``)::
 
 Then, here, from what came back::
 
-    python tools/ship_lmo.py OUT/lmo-gpu.pt --log runs/lmo/metrics.jsonl runs/lmo2/metrics.jsonl \
-        runs/lmo3/metrics.jsonl runs/lmo4/metrics.jsonl OUT/metrics.jsonl
+    python tools/ship_lmo.py OUT/lmo-gpu.pt --continues python/kdfvote/pretrained/lmo.pt \
+        --log OUT/metrics.jsonl
 
 The recipe is the CPU runs' (docs/training.md, "The shipped LM-O model"): the same meshes, camera,
 ranges and photographs, from the shipped weights, with a larger batch (``--batch-size``, the peak
@@ -43,7 +43,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 LMO_IDS = (1, 5, 6, 8, 9, 10, 11, 12)
 #: The photometric jitter of the recipe since run 5's step 5200 (docs/training.md): more blur,
-#: noise and colour than the defaults, which the real LM-O crops answered at once.
+#: noise and colour than the defaults, which the real LM-O crops answered at once. Since run 6
+#: it runs at the camera's resolution (--sensor-resolution).
 PHOTOMETRIC = (
     '{"brightness": 0.4, "contrast": 0.4, "saturation": 0.4, "hue": 0.05, "blur_prob": 0.8, '
     '"blur_sigma": [0.4, 2.0], "noise_std": [0, 12]}'
@@ -78,7 +79,7 @@ def train_args(data: Path, run_dir: Path, a: argparse.Namespace, lr: float) -> l
         *("--K", "572.4114,573.57043,325.2611,242.04899", "--size", "640x480"),
         *("--distance", "500,1300", "--inplane", "45", "--backgrounds", str(data / "backgrounds")),
         *("--input-size", "128", "--batch-size", str(a.batch_size)),
-        *("--decoder", '{"coords": true}', "--photometric", PHOTOMETRIC),
+        *("--decoder", '{"coords": true}', "--photometric", PHOTOMETRIC, "--sensor-resolution"),
         *("--pretrained", str(a.start), "--n", str(a.n), "--lr", f"{lr:g}"),
         *("--warmup", str(a.warmup), "--workers", str(a.workers), "--device", a.device),
         *("--seed", str(a.seed), "--log-every", "10", "--no-progress", "--out", str(run_dir)),
@@ -97,6 +98,7 @@ def loader_rate(config, seconds: float) -> float:
         seed=config.seed,
         crop=config.crop,
         photometric=config.photometric,
+        sensor_resolution=config.sensor_resolution,
     )
     loader = DataLoader(
         ds,
