@@ -31,9 +31,11 @@ def earlier_facts(path: Path | None) -> dict:
     steps, steps per run, images and hours that no log on this machine may still hold."""
     if path is None:
         return {}
-    from kdfvote.model import load_model
+    import torch
 
-    trained = load_model(path).checkpoint_meta.get("trained") or {}
+    # only the metadata: a shipped .pt may keep its tensors in the .onnx file beside it
+    obj = torch.load(path, map_location="cpu", weights_only=True)
+    trained = (obj.get("meta") or {}).get("trained") or {} if isinstance(obj, dict) else {}
     if not trained.get("steps_per_run"):
         raise SystemExit(f"--continues: {path} records no training runs (meta['trained'])")
     return trained
