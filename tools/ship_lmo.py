@@ -35,7 +35,8 @@ def earlier_facts(path: Path | None) -> dict:
 
     # only the metadata: a shipped .pt may keep its tensors in the .onnx file beside it
     obj = torch.load(path, map_location="cpu", weights_only=True)
-    trained = (obj.get("meta") or {}).get("trained") or {} if isinstance(obj, dict) else {}
+    meta = (obj.get("meta") or {}) if isinstance(obj, dict) else {}
+    trained = meta.get("trained") or {}
     if not trained.get("steps_per_run"):
         raise SystemExit(f"--continues: {path} records no training runs (meta['trained'])")
     return trained

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import importlib
 import random
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Any, Protocol
 
 import numpy as np
@@ -119,7 +119,8 @@ class KDFTrainingSet(Dataset):
                 return v
         return None
 
-    def _jitter(self, rng: np.random.Generator):
+    def _jitter(self, rng: np.random.Generator) -> Callable[[np.ndarray], np.ndarray]:
+        """This sample's photometric jitter, to run where the image is at its camera's grain."""
         return lambda image: self._aug.photometric(image, rng, **self.photometric)
 
     def _out_size(self) -> int | tuple[int, int]:
