@@ -255,7 +255,7 @@ def test_lmo_meshes_in_crops():
 def test_training_set_at_sensor_resolution(two_boxes):
     """``sensor_resolution``: a far object's crop (few sensor pixels, enlarged) comes softer, with
     the same fields and mask; a near one, shrunk from a finer view, comes as rendered."""
-    require("torch")
+    torch = require("torch")
     from kdfvote.data.augment import crop_scale
     from kdfvote.training.dataset import KDFTrainingSet
 
@@ -266,18 +266,12 @@ def test_training_set_at_sensor_resolution(two_boxes):
         plain = KDFTrainingSet(ds, input_size=64, augment=False)[0]
         camera = KDFTrainingSet(ds, input_size=64, augment=False, sensor_resolution=True)[0]
         for key in ("kdf", "mask"):
-            assert torch_equal(plain[key], camera[key]), key
+            assert torch.equal(plain[key], camera[key]), key
         detail = [np.abs(np.diff(x["image"].numpy(), axis=2)).mean() for x in (plain, camera)]
         if enlarged:
             assert detail[1] < 0.8 * detail[0]
         else:
-            assert torch_equal(plain["image"], camera["image"])
-
-
-def torch_equal(a, b) -> bool:
-    import torch
-
-    return bool(torch.equal(a, b))
+            assert torch.equal(plain["image"], camera["image"])
 
 
 def test_train_mesh_end_to_end(tmp_path):

@@ -31,10 +31,10 @@ def earlier_facts(path: Path | None) -> dict:
     steps, steps per run, images and hours that no log on this machine may still hold."""
     if path is None:
         return {}
-    import torch
+    from kdfvote.checkpoint import read_file
 
     # only the metadata: a shipped .pt may keep its tensors in the .onnx file beside it
-    obj = torch.load(path, map_location="cpu", weights_only=True)
+    obj = read_file(path)
     meta = (obj.get("meta") or {}) if isinstance(obj, dict) else {}
     trained = meta.get("trained") or {}
     if not trained.get("steps_per_run"):

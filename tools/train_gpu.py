@@ -92,14 +92,7 @@ def loader_rate(config, seconds: float) -> float:
 
     from kdfvote.training.dataset import KDFTrainingSet, make_source, worker_init
 
-    ds = KDFTrainingSet(
-        make_source(config),
-        input_size=config.input_size,
-        seed=config.seed,
-        crop=config.crop,
-        photometric=config.photometric,
-        sensor_resolution=config.sensor_resolution,
-    )
+    ds = KDFTrainingSet.from_config(make_source(config), config)
     loader = DataLoader(
         ds,
         batch_size=config.batch_size,

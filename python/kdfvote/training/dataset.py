@@ -101,6 +101,22 @@ class KDFTrainingSet(Dataset):
         self.seed = int(seed)
         self.epoch = 0
 
+    @classmethod
+    def from_config(cls, source: Source, config: TrainConfig) -> KDFTrainingSet:
+        """The training set a :class:`TrainConfig` describes over ``source`` (what
+        :func:`kdfvote.training.train` trains on)."""
+        return cls(
+            source,
+            input_size=config.input_size,
+            r=config.r,
+            augment=config.augment,
+            seed=config.seed,
+            field=config.field,
+            crop=config.crop,
+            photometric=config.photometric,
+            sensor_resolution=config.sensor_resolution,
+        )
+
     def __len__(self) -> int:
         return len(self.source)
 

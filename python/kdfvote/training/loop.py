@@ -194,22 +194,8 @@ def _setup(config: TrainConfig, source: Source | None) -> _Run:
     if source is None:
         source = make_source(config)
         default_name = {"toy": "swab", "bop": f"obj_{config.obj_id or 0:06d}"}.get(config.dataset)
-    r = (
-        _kdf.radius_for_size(config.input_size, config.input_size)
-        if config.r is None
-        else float(config.r)
-    )
-    dataset = KDFTrainingSet(
-        source,
-        input_size=config.input_size,
-        r=r,
-        augment=config.augment,
-        seed=config.seed,
-        field=config.field,
-        crop=config.crop,
-        photometric=config.photometric,
-        sensor_resolution=config.sensor_resolution,
-    )
+    dataset = KDFTrainingSet.from_config(source, config)
+    r = dataset.r  # config.r, else radius_for_size of the input size
     n = len(dataset)
     steps_per_epoch = n // config.batch_size
     if steps_per_epoch < 1:
