@@ -65,6 +65,22 @@ class TestObjectCrops:
         assert np.array_equal(a[2]["image"], b[2]["image"])
         assert not np.array_equal(a[2]["image"], c[2]["image"])
 
+    def test_every_epoch_draws_new_scenes(self, two_boxes):
+        """Epoch 0 is the indexed item; a later epoch renders another scene in its place, the same
+        one each time it is asked for."""
+        meshes, kps = two_boxes
+        ds = ObjectCrops(meshes, kps, 4, size=48, distance=(400, 900), seed=1)
+        assert np.array_equal(ds.draw(2)["image"], ds[2]["image"])
+        later = [ds.draw(2, e) for e in (1, 2)]
+        assert np.array_equal(later[0]["image"], ds.draw(2, 1)["image"])
+        poses = [ds[2]["t"], later[0]["t"], later[1]["t"]]
+        assert len({tuple(np.round(t, 6)) for t in poses}) == 3
+        assert all(x["obj_id"] == ds[2]["obj_id"] for x in later)  # the objects stay interleaved
+        with pytest.raises(ValueError, match="epoch"):
+            ds.draw(2, -1)
+        with pytest.raises(IndexError):
+            ds.draw(4, 1)
+
     def test_poses_come_from_the_stated_ranges(self, two_boxes):
         meshes, kps = two_boxes
         ds = ObjectCrops(meshes, kps, 40, size=32, distance=(700, 900), min_elevation_deg=30)
@@ -250,6 +266,19 @@ def test_lmo_meshes_in_crops():
     assert it["obj_id"] == 5 and it["mask"].any()
     info = json.loads((models / "models_info.json").read_text())
     assert ds.meshes[5].diameter == pytest.approx(info["5"]["diameter"], rel=0.02)
+
+
+def test_training_set_renders_new_scenes_each_epoch(two_boxes):
+    """The training set reads ObjectCrops through ``draw``: epoch 1's sample 0 is another scene
+    than epoch 0's, and a sample is the same whichever time it is loaded."""
+    torch = require("torch")
+    from kdfvote.training.dataset import KDFTrainingSet
+
+    meshes, kps = two_boxes
+    ds = KDFTrainingSet(ObjectCrops(meshes, kps, 2, size=48, seed=5), input_size=48, augment=False)
+    first, again, later = ds[(0, 0)], ds[(0, 0)], ds[(1, 0)]
+    assert torch.equal(first["kdf"], again["kdf"]) and torch.equal(first["image"], again["image"])
+    assert not torch.equal(first["keypoints"], later["keypoints"])
 
 
 def test_training_set_at_sensor_resolution(two_boxes):

@@ -27,7 +27,9 @@ Items: ``image`` (size, size, 3) uint8, ``mask`` (size, size) bool (the object's
 ``seg`` (size, size) int64 (0 background, ``o + 1`` object ``o``'s visible pixels, any object),
 ``keypoints_2d`` (K, 2) in the crop, ``K`` (the crop's camera), ``R``, ``t``, ``obj_id``,
 ``obj_index``, ``bbox`` (x, y, w, h of ``mask``), ``visib_fract``, ``crop`` (the (2, 3) affine from
-the full image to the crop), ``index``. Item ``i`` depends only on ``(seed, i)``.
+the full image to the crop), ``index``. Item ``i`` depends only on ``(seed, i)``;
+:meth:`ObjectCrops.draw` gives epoch ``e``'s item ``i``, a new scene each epoch (training draws
+through it: a few thousand fixed poses are learnt by heart, see docs/training.md).
 """
 
 from __future__ import annotations
@@ -129,7 +131,8 @@ class ObjectCrops:
         inplane_deg, jitter: see :func:`kdfvote.data.synth.sample_pose`.
         scale_range, crop_jitter: the crop's enlargement of the box and its centre's shift.
         min_visib: resample a scene where less of the object than this is visible.
-        seed: item ``i`` uses ``np.random.default_rng([seed, i])``.
+        seed: item ``i`` uses ``np.random.default_rng([seed, i])`` (epoch ``e > 0`` of
+            :meth:`draw`: ``[seed, i, e]``).
     """
 
     def __init__(
@@ -212,14 +215,20 @@ class ObjectCrops:
         return self.n
 
     def __getitem__(self, index: int) -> dict[str, Any]:
+        return self.draw(index)
+
+    def draw(self, index: int, epoch: int = 0) -> dict[str, Any]:
+        """Item ``index`` of epoch ``epoch``: epoch 0 is ``self[index]``, every later epoch renders
+        a new scene in its place (an epoch is ``n`` renders, never the same ``n`` again)."""
         if not is_int(index):
             raise TypeError(f"index: expected an integer, got {type(index).__name__}")
+        e = _check_int("epoch", epoch, 0)
         i = int(index)
         if i < 0:
             i += self.n
         if not 0 <= i < self.n:
             raise IndexError(f"index: {index} out of range for {self.n} items")
-        return self._item(i, np.random.default_rng([self.seed, i]))
+        return self._item(i, np.random.default_rng([self.seed, i] if e == 0 else [self.seed, i, e]))
 
     # --------------------------------------------------------------------------------- scenes
     def _pose(self, rng: np.random.Generator, obj_id: int) -> tuple[np.ndarray, np.ndarray]:

@@ -28,7 +28,10 @@ from .config import TrainConfig
 
 
 class Source(Protocol):
-    """What the training set draws from: indexable scenes (the toy set, synthetic BOP renders)."""
+    """What the training set draws from: indexable scenes (the toy set, synthetic BOP renders).
+
+    A source that also has ``draw(index, epoch)`` (``ObjectCrops``) is read through it: epoch e's
+    item i, a fresh render each epoch."""
 
     def __len__(self) -> int: ...
 
@@ -201,7 +204,9 @@ class KDFTrainingSet(Dataset):
     def __getitem__(self, key: int | tuple[int, int]) -> dict[str, Any]:
         epoch, index = key if isinstance(key, tuple) else (self.epoch, key)
         index = int(index)
-        out = self.prepare(dict(self.source[index]), _sample_rng(self.seed, int(epoch), index))
+        draw = getattr(self.source, "draw", None)
+        item = self.source[index] if draw is None else draw(index, int(epoch))
+        out = self.prepare(dict(item), _sample_rng(self.seed, int(epoch), index))
         out["index"] = index
         return out
 
