@@ -81,6 +81,24 @@ class TestObjectCrops:
         with pytest.raises(IndexError):
             ds.draw(4, 1)
 
+    def test_crop_is_cut_around_the_visible_part(self, two_boxes):
+        """box="visible": a partly hidden object's visible pixels fill the crop as a whole one's
+        do (side = size / scale, centred), as a detector's box of what it sees is cut at test
+        time; box="object" cuts around the whole model, which a hidden part leaves off-centre."""
+        meshes, kps = two_boxes
+        fit = {}
+        for box in ("visible", "object"):
+            ds = ObjectCrops(meshes, kps, 60, size=64, distance=(400, 600), crop_jitter=0.0,
+                             occluders=(1, 2), box=box, seed=4)  # fmt: skip
+            hidden = [it for it in (ds[i] for i in range(60)) if it["visib_fract"] < 0.9]
+            assert len(hidden) >= 5
+            x, y, w, h = np.array([it["bbox"] for it in hidden]).T
+            side, centre = np.maximum(w, h) + 1, np.stack([x + w / 2, y + h / 2], 1)
+            off = np.abs(centre - 31.5).max(axis=1)
+            fit[box] = np.mean((side >= 64 / 1.5 - 2) & (side <= 64 / 1.1 + 2) & (off <= 1.5))
+        # (a painted shape, an occluder of no class, cuts a few after the crop is chosen)
+        assert fit["visible"] >= 0.85 and fit["object"] <= 0.6, fit
+
     def test_poses_come_from_the_stated_ranges(self, two_boxes):
         meshes, kps = two_boxes
         ds = ObjectCrops(meshes, kps, 40, size=32, distance=(700, 900), min_elevation_deg=30)
@@ -115,6 +133,8 @@ class TestObjectCrops:
             ObjectCrops(meshes, kps, 3.0)
         with pytest.raises(ValueError, match="backgrounds"):
             ObjectCrops(meshes, kps, 3, backgrounds="/nonexistent/folder")
+        with pytest.raises(ValueError, match="box: expected 'visible' or 'object'"):
+            ObjectCrops(meshes, kps, 3, box="amodal")
         ds = ObjectCrops(meshes, kps, 3)
         with pytest.raises(IndexError):
             ds[3]

@@ -15,6 +15,9 @@ training image (``kdfvote train --mesh``, the shipped LM-O model). Item ``i`` sh
    object's projected box (side ``max(w, h)`` times a scale in ``scale_range``, centre shifted by
    up to ``crop_jitter``), rendered directly at ``size`` x ``size`` through the crop's camera
    ``K' = A K``: a sharp render at the network's resolution, at a tenth of a full frame's cost.
+   With ``box="visible"`` (the default) a partly hidden object's crop is then cut the same way
+   around the box of its visible pixels, as a detector (or ``bbox_visib``) boxes it at test time,
+   and the same scene rendered again through it.
 3. **Clutter**: 0-2 other meshes in front of the object (occluders, 0.7-0.95 of its depth, aimed
    near it), 0-3 beside and behind it (distractors), each in its own colours or a random flat
    colour, and sometimes a flat random shape painted over everything (an occluder of no class).
@@ -131,6 +134,10 @@ class ObjectCrops:
         inplane_deg, jitter: see :func:`kdfvote.data.synth.sample_pose`.
         scale_range, crop_jitter: the crop's enlargement of the box and its centre's shift.
         min_visib: resample a scene where less of the object than this is visible.
+        box: what the crop is cut around: "visible", the box of the object's visible pixels
+            (what a detector reports, and BOP's ``bbox_visib`` that ``kdfvote eval --boxes gt``
+            uses; the scene is rendered again through the tighter crop), or "object", the
+            projected box of the whole model.
         seed: item ``i`` uses ``np.random.default_rng([seed, i])`` (epoch ``e > 0`` of
             :meth:`draw`: ``[seed, i, e]``).
     """
@@ -155,6 +162,7 @@ class ObjectCrops:
         scale_range: tuple[float, float] = (1.1, 1.5),
         crop_jitter: float = 0.15,
         min_visib: float = 0.3,
+        box: str = "visible",
         seed: int = 0,
     ) -> None:
         if not isinstance(meshes, Mapping) or not meshes:
@@ -188,6 +196,9 @@ class ObjectCrops:
         self.scale_range = _pair(scale_range, "scale_range", positive=True)
         self.inplane_deg, self.jitter = float(inplane_deg), float(jitter)
         self.crop_jitter, self.min_visib = float(crop_jitter), float(min_visib)
+        if box not in ("visible", "object"):
+            raise ValueError(f"box: expected 'visible' or 'object', got {box!r}")
+        self.box = box
         self.seed = _check_int("seed", seed, 0)
         if isinstance(backgrounds, PhotoBackgrounds) or backgrounds is None:
             self.photos = backgrounds
@@ -246,19 +257,17 @@ class ObjectCrops:
         return R, t
 
     def _crop(self, rng: np.random.Generator, obj_id: int, R: np.ndarray, t: np.ndarray):
-        """The (2, 3) affine full image -> crop, as crop_around draws it around the box."""
+        """The (2, 3) affine full image -> crop, as crop_around draws it around the object's
+        projected box, and the draw (scale, shift) for :func:`_crop_around`."""
         uv = project(self._box_points[obj_id], self.K, R, t)
         (x0, y0), (x1, y1) = uv.min(axis=0), uv.max(axis=0)
-        scale = float(rng.uniform(*self.scale_range))
-        dx, dy = (float(v) for v in rng.uniform(-self.crop_jitter, self.crop_jitter, 2))
-        side = max(x1 - x0, y1 - y0, 1.0) * scale
-        cx, cy = (x0 + x1) / 2 + dx * side, (y0 + y1) / 2 + dy * side
-        f = self.size / side
-        return np.array(
-            [[f, 0.0, (self.size - 1) / 2 - f * cx], [0.0, f, (self.size - 1) / 2 - f * cy]]
+        draw = (
+            float(rng.uniform(*self.scale_range)),
+            rng.uniform(-self.crop_jitter, self.crop_jitter, 2),
         )
+        return _crop_around((x0, y0, x1, y1), draw, self.size), draw
 
-    def _others(self, rng, o: int, R, t, Kc) -> tuple[list, list[int], list]:
+    def _others(self, rng, o: int, t, Kc) -> tuple[list, list[int], list]:
         """Occluders in front of the object and distractors around it: poses, mesh indices,
         colours (None = the mesh's own)."""
         poses, ids, colors = [], [], []
@@ -279,38 +288,53 @@ class ObjectCrops:
             colors.append(tuple(float(c) for c in rng.uniform(0.05, 1.0, 3)) if flat else None)
         return poses, ids, colors
 
-    def _render(self, rng, o: int, R, t, A, clutter: bool = True):
-        Kc = np.vstack([A, [0.0, 0.0, 1.0]]) @ self.K
-        poses, ids, colors = self._others(rng, o, R, t, Kc) if clutter else ([], [], [])
+    def _scene(self, rng, o: int, t, Kc, clutter: bool) -> dict[str, Any]:
+        """What is drawn around the object: the others (camera-frame poses) and the light."""
+        poses, ids, colors = self._others(rng, o, t, Kc) if clutter else ([], [], [])
         el = math.radians(rng.uniform(15, 90))
         az = rng.uniform(0, 2 * math.pi)
         light = (math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), -math.sin(el))
-        scene, alone = render_batch(
+        return {"poses": poses, "ids": ids, "colors": colors, "light": light,
+                "ambient": float(rng.uniform(0.15, 0.6))}  # fmt: skip
+
+    def _render(self, o: int, R, t, A, scene: dict[str, Any]):
+        """The scene and the object alone through the crop ``A``'s camera."""
+        Kc = np.vstack([A, [0.0, 0.0, 1.0]]) @ self.K
+        ids = [o, *scene["ids"]]
+        both, alone = render_batch(
             self._mesh_list,
-            [[(R, t), *poses], [(R, t)]],
+            [[(R, t), *scene["poses"]], [(R, t)]],
             Kc,
             self.size,
             self.size,
-            mesh_ids=[[o, *ids], [o]],
-            colors=[[None, *colors], [None]],
-            light=light,
-            ambient=float(rng.uniform(0.15, 0.6)),
+            mesh_ids=[ids, [o]],
+            colors=[[None, *scene["colors"]], [None]],
+            light=scene["light"],
+            ambient=scene["ambient"],
             num_threads=1,
         )
-        return Kc, scene, alone, [o, *ids]
+        return Kc, both, alone, ids
 
     def _item(self, i: int, rng: np.random.Generator) -> dict[str, Any]:
         o = i % len(self.obj_ids)
         obj_id = self.obj_ids[o]
         for attempt in range(10):
             R, t = self._pose(rng, obj_id)
-            A = self._crop(rng, obj_id, R, t)
+            A, draw = self._crop(rng, obj_id, R, t)
+            Kc = np.vstack([A, [0.0, 0.0, 1.0]]) @ self.K
             # the last tries without clutter, so that the object is seen
-            Kc, scene, alone, classes = self._render(rng, o, R, t, A, clutter=attempt < 5)
+            setting = self._scene(rng, o, t, Kc, clutter=attempt < 5)
+            Kc, scene, alone, classes = self._render(o, R, t, A, setting)
             n_all = int(alone.mask(0).sum())
             frac = scene.mask(0).sum() / n_all if n_all else 0.0
             if n_all and frac >= self.min_visib:
                 break
+        if self.box == "visible" and frac < 1.0:
+            # a detector boxes what it sees: cut the crop around the visible part, same scene
+            seen, whole = _visible_box(scene.mask(0), A), _visible_box(alone.mask(0), A)
+            if seen is not None and whole is not None and not np.allclose(seen, whole, atol=0.5):
+                A = _crop_around(seen, draw, self.size)
+                Kc, scene, _, classes = self._render(o, R, t, A, setting)
         seg = np.zeros((self.size, self.size), np.int64)
         rgb = scene.rgb.astype(np.float32)
         for k, c in enumerate(classes):  # instance k + 1 is mesh classes[k]
@@ -356,6 +380,27 @@ class ObjectCrops:
             f"ObjectCrops(obj_ids={self.obj_ids}, n={self.n}, size={self.size}, "
             f"distance={self.distance}, backgrounds={bg}, seed={self.seed})"
         )
+
+
+def _crop_around(box, draw, size: int) -> np.ndarray:
+    """The (2, 3) affine full image -> ``size`` crop around ``box`` (x0, y0, x1, y1) for one draw
+    (scale, (dx, dy)): :func:`kdfvote.data.augment.crop_around`'s window."""
+    x0, y0, x1, y1 = (float(v) for v in box)
+    scale, (dx, dy) = draw
+    side = max(x1 - x0, y1 - y0, 1.0) * scale
+    cx, cy = (x0 + x1) / 2 + dx * side, (y0 + y1) / 2 + dy * side
+    f = size / side
+    return np.array([[f, 0.0, (size - 1) / 2 - f * cx], [0.0, f, (size - 1) / 2 - f * cy]])
+
+
+def _visible_box(mask: np.ndarray, A: np.ndarray) -> tuple[float, ...] | None:
+    """The box (x0, y0, x1, y1) in the full image of a crop's visible pixels (None: none seen)."""
+    ys, xs = np.nonzero(mask)
+    if len(xs) == 0:
+        return None
+    f, ox, oy = float(A[0, 0]), float(A[0, 2]), float(A[1, 2])
+    x0, y0, x1, y1 = xs.min() - 0.5, ys.min() - 0.5, xs.max() + 0.5, ys.max() + 0.5  # pixel edges
+    return ((x0 - ox) / f, (y0 - oy) / f, (x1 - ox) / f, (y1 - oy) / f)
 
 
 def _paint_shape(rng: np.random.Generator, image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
