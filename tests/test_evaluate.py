@@ -244,6 +244,10 @@ class TestEvaluate:
         assert len(recs) == 6 and {r["obj_id"] for r in recs} == {1, 8, 10}
         assert all(r["add_s"] and r["proj"] and "error" not in r for r in recs)
         assert max(r["proj_px"] for r in recs) < 0.5
+        assert max(abs(r["depth_error"]) for r in recs) < 0.005
+        for r, row in zip(recs, rows, strict=True):  # the estimate's depth over the annotation's
+            gt = next(i for i in ds if (i["im_id"], i["obj_id"]) == (r["im_id"], r["obj_id"]))
+            assert r["depth_error"] == pytest.approx(row["t"][2] / gt["t"][2] - 1, abs=1e-9)
         assert len(rows) == 6 and all(0 < r["score"] <= 1 for r in rows)
         by_image = {}
         for r in rows:  # one time per image, the sum of its estimates' vote + PnP
@@ -325,18 +329,24 @@ class TestEvaluate:
 
     def test_summary_schema(self):
         recs = [
-            {"obj_id": 1, "add_s": True, "proj": False, "add_s_mm": 5.0},
+            {"obj_id": 1, "add_s": True, "proj": False, "add_s_mm": 5.0, "depth_error": 0.1},
             {"obj_id": 1, "add_s": False, "proj": False, "add_s_mm": None, "error": "x"},
-            {"obj_id": 5, "add_s": True, "proj": True, "add_s_mm": 0.0},
+            {"obj_id": 5, "add_s": True, "proj": True, "add_s_mm": 0.0, "depth_error": -0.02},
+            {"obj_id": 5, "add_s": True, "proj": True, "add_s_mm": 0.0, "depth_error": 0.04},
+            {"obj_id": 5, "add_s": True, "proj": True, "add_s_mm": 0.0, "depth_error": 0.02},
         ]
         s = summarize(recs, settings={"fields": "gt"})
         assert s["objects"]["1"] == {
             "add_s_accuracy": 50.0,
             "proj_accuracy": 0.0,
             "auc": pytest.approx(47.5),
+            "depth_error": pytest.approx(10.0),  # the failed record has no pose
             "n": 2,
         }
-        assert s["mean"]["add_s_accuracy"] == 75.0 and s["mean"]["n"] == 3
+        assert s["objects"]["5"]["depth_error"] == pytest.approx(2.0)  # the median, signed
+        assert s["mean"]["depth_error"] == pytest.approx(6.0)
+        assert s["mean"]["add_s_accuracy"] == 75.0 and s["mean"]["n"] == 5
+        assert summarize(recs, objects=[1, 9])["objects"]["9"]["depth_error"] is None
         assert s["settings"] == {"fields": "gt"}
 
 
@@ -368,8 +378,8 @@ def test_cli_gt_fields_csv_json(tmp_path, capsys):
     s = json.loads((tmp_path / "s.json").read_text())
     assert set(s) == {"objects", "mean", "settings"} and set(s["objects"]) == {"1", "5"}
     for v in s["objects"].values():
-        assert set(v) == {"add_s_accuracy", "proj_accuracy", "auc", "n"}
-        assert v["add_s_accuracy"] == 100.0 and v["n"] == 2
+        assert set(v) == {"add_s_accuracy", "proj_accuracy", "auc", "depth_error", "n"}
+        assert v["add_s_accuracy"] == 100.0 and v["n"] == 2 and abs(v["depth_error"]) < 0.5
     assert s["settings"]["fields"] == "gt"
     assert check_bop_csv(tmp_path / "r.csv") == (True, "OK")
     assert len(_bop_toolkit_load(tmp_path / "r.csv")) == 4

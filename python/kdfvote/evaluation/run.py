@@ -5,8 +5,9 @@ BOP split (or exactly those of ``--targets test_targets_bop19.json``) and writes
 
 - the paper's Occlusion LINEMOD table (:mod:`kdfvote.evaluation.report`) as Markdown and JSON
   (``--out``), its caption saying which fields and which boxes were used;
-- ``--json OUT``: ``{"objects": {"<obj_id>": {"add_s_accuracy", "proj_accuracy", "auc", "n"}},
-  "mean": {...}, "settings": {...}}`` (accuracies and AUC in percent);
+- ``--json OUT``: ``{"objects": {"<obj_id>": {"add_s_accuracy", "proj_accuracy", "auc",
+  "depth_error", "n"}}, "mean": {...}, "settings": {...}}`` (accuracies, AUC and the median
+  signed depth error in percent);
 - ``--csv OUT``: the BOP challenge's results file (``scene_id,im_id,obj_id,score,R,t,time``,
   bop_toolkit's ``inout.save_bop_results`` / ``check_bop_results``), which bop_toolkit scores;
 - ``<out>.records.json``: one record per target instance, a failed one with its ``error``.
@@ -70,11 +71,14 @@ BOX_SOURCES = ("gt", "detections", "none")
 def _score_pose(R, t, inst: Mapping[str, Any], points, diameter, symmetric, K) -> dict[str, Any]:
     e_add = float(metrics.add_s(R, t, inst["R"], inst["t"], points, symmetric=symmetric))
     e_proj = float(metrics.proj(R, t, inst["R"], inst["t"], K, points))
+    z, z_true = float(np.ravel(t)[2]), float(np.ravel(inst["t"])[2])
     return {
         "add_s": e_add < 0.1 * diameter,
         "proj": e_proj < 5.0,
         "add_s_mm": e_add,
         "proj_px": e_proj,
+        # signed: > 0 too far. Monocular poses fail most in depth, where ADD is strictest
+        "depth_error": z / z_true - 1.0 if z_true > 0 else None,
     }
 
 
@@ -625,14 +629,18 @@ def _score_frame(
     return recs
 
 
+_SUMMARY_KEYS = ("add_s_accuracy", "proj_accuracy", "auc", "depth_error")
+
+
 def summarize(
     records: Sequence[Mapping[str, Any]],
     objects: Sequence[int] | None = None,
     settings: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
     """The ``--json`` summary: per object ``add_s_accuracy``, ``proj_accuracy``, ``auc`` (ADD(-S)
-    up to 100 mm, ``metrics.auc``), all in percent, and ``n``; their unweighted mean over the
-    objects (``n``: the total); the run's ``settings``."""
+    up to 100 mm, ``metrics.auc``), all in percent, ``depth_error`` (the median of the records'
+    signed relative depth errors, in percent: > 0 too far; None without any) and ``n``; their
+    unweighted mean over the objects (``n``: the total); the run's ``settings``."""
     by_obj: dict[int, list] = defaultdict(list)
     for r in records:
         by_obj[int(r["obj_id"])].append(r)
@@ -641,17 +649,19 @@ def summarize(
     for o in objs:
         rs = by_obj.get(o, [])
         if not rs:
-            out[str(o)] = {"add_s_accuracy": None, "proj_accuracy": None, "auc": None, "n": 0}
+            out[str(o)] = {k: None for k in _SUMMARY_KEYS} | {"n": 0}
             continue
         err = [math.inf if r.get("add_s_mm") is None else float(r["add_s_mm"]) for r in rs]
+        depth = [float(r["depth_error"]) for r in rs if r.get("depth_error") is not None]
         out[str(o)] = {
             "add_s_accuracy": 100.0 * float(np.mean([bool(r["add_s"]) for r in rs])),
             "proj_accuracy": 100.0 * float(np.mean([bool(r["proj"]) for r in rs])),
             "auc": 100.0 * metrics.auc(err, 100.0),
+            "depth_error": 100.0 * float(np.median(depth)) if depth else None,
             "n": len(rs),
         }
     mean: dict[str, Any] = {"n": int(sum(v["n"] for v in out.values()))}
-    for k in ("add_s_accuracy", "proj_accuracy", "auc"):
+    for k in _SUMMARY_KEYS:
         vals = [v[k] for v in out.values() if v[k] is not None]
         mean[k] = float(np.mean(vals)) if vals else None
     return {"objects": out, "mean": mean, "settings": dict(settings or {})}
