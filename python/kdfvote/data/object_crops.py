@@ -378,7 +378,7 @@ class ObjectCrops:
         bg = "procedural" if self.photos is None else f"{len(self.photos)} photos"
         return (
             f"ObjectCrops(obj_ids={self.obj_ids}, n={self.n}, size={self.size}, "
-            f"distance={self.distance}, backgrounds={bg}, seed={self.seed})"
+            f"distance={self.distance}, backgrounds={bg}, box={self.box!r}, seed={self.seed})"
         )
 
 
