@@ -247,6 +247,22 @@ class TestCli:
         with pytest.raises(SystemExit):
             p.parse_args(["--photometric", "[0.7]"])
 
+    def test_sensor_resolution_turns_on_and_off(self, run4, tmp_path):
+        p = argparse.ArgumentParser()
+        C.add_arguments(p)
+        assert C.config_from_args(p.parse_args(["--sensor-resolution"])).sensor_resolution is True
+        assert C.config_from_args(p.parse_args([])).sensor_resolution is False
+        # a run that had it on can be resumed without it, and the other way round
+        ck = torch.load(run4.checkpoint, map_location="cpu", weights_only=False)
+        ck["config"]["sensor_resolution"] = True
+        on = tmp_path / "on.pt"
+        torch.save(ck, on)
+        assert C.config_from_args(p.parse_args(["--resume", str(on)])).sensor_resolution is True
+        off = p.parse_args(["--resume", str(on), "--no-sensor-resolution"])
+        assert C.config_from_args(off).sensor_resolution is False
+        back_on = p.parse_args(["--resume", run4.checkpoint, "--sensor-resolution"])
+        assert C.config_from_args(back_on).sensor_resolution is True
+
     def test_resume_takes_the_checkpoint_config(self, run4):
         s = run4
         p = argparse.ArgumentParser()

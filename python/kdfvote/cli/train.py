@@ -253,6 +253,12 @@ _FLAGS = [
         True,
         "--mesh: crops at the resolution the camera K sees them, jitter included",
     ),
+    (
+        "--no-sensor-resolution",
+        "sensor_resolution",
+        False,
+        "--mesh: crops rendered at the input size",
+    ),
     ("--no-progress", "progress", False, "no progress bar"),
     ("--no-sync-bn", "sync_bn", False, "under torchrun: per-rank BatchNorm statistics"),
     ("--overwrite", "overwrite", True, "replace a run already in --out (default: refuse)"),
