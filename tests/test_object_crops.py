@@ -3,6 +3,7 @@ and ``kdfvote train --mesh`` end to end at a tiny size."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -282,6 +283,10 @@ def test_lmo_meshes_in_crops():
     ).validate()
     ds = mesh_source(cfg)
     assert ds.obj_ids == [1, 5]
+    assert (ds.occluders, ds.distractors, ds.min_visib) == ((0, 2), (0, 3), 0.3)
+    busy = dataclasses.replace(cfg, occluders=[2, 2], distractors=[1, 5], min_visib=0.1)
+    bds = mesh_source(busy)
+    assert (bds.occluders, bds.distractors, bds.min_visib) == ((2, 2), (1, 5), 0.1)
     it = ds[1]
     assert it["obj_id"] == 5 and it["mask"].any()
     info = json.loads((models / "models_info.json").read_text())
@@ -348,12 +353,16 @@ def test_train_mesh_end_to_end(tmp_path):
             "--backgrounds", str(bg), "--inplane", "45",
             "--n", "8", "--input-size", "32", "--batch-size", "4",
             "--steps", "2", "--workers", "0", "--out", str(out), "--no-progress",
-            "--sensor-resolution",
+            "--sensor-resolution", "--occluders", "1,1", "--distractors", "0,4",
+            "--min-visib", "0.1",
         ]
     )  # fmt: skip
     assert code == 0
     net = load_model(out / "checkpoint.pt")
     assert net.checkpoint_meta["config"]["sensor_resolution"] is True
+    assert net.checkpoint_meta["config"]["occluders"] == [1, 1]
+    assert net.checkpoint_meta["config"]["distractors"] == [0, 4]
+    assert net.checkpoint_meta["config"]["min_visib"] == 0.1
     assert net.backbone_name == "efficientnet-lite0" and net.obj_ids == [3, 7]
     assert net.checkpoint_meta["config"]["pretrained"] == "imagenet"
     assert net.checkpoint_meta["config"]["inplane_deg"] == 45.0
@@ -377,6 +386,9 @@ def test_train_mesh_rejects_bad_input(tmp_path, capsys):
         (["--mesh", str(tmp_path / "a.ply"), "--backgrounds", str(tmp_path / "no")], "backgrounds"),
         (["--mesh", str(tmp_path / "a.ply"), "--inplane", "200"], "inplane_deg: expected"),
         (["--mesh", str(tmp_path / "a.ply"), "--min-elevation", "-95"], "min_elevation_deg"),
+        (["--mesh", str(tmp_path / "a.ply"), "--occluders", "3,1"], "occluders: expected"),
+        (["--mesh", str(tmp_path / "a.ply"), "--distractors", "-1,2"], "distractors: expected"),
+        (["--mesh", str(tmp_path / "a.ply"), "--min-visib", "1.5"], "min_visib: expected"),
     ]:
         code = main(["train", *argv, "--out", str(tmp_path / "run")])
         assert code != 0

@@ -128,6 +128,21 @@ def _mesh_options() -> list[tuple[Any, str, dict]]:
             {"type": float, "help": "largest in-plane camera turn in degrees (dataset mesh; 180)"},
         ),
         (
+            "--occluders",
+            "occluders",
+            {"type": _numbers(2, int), "help": "min,max other meshes in front (dataset mesh; 0,2)"},
+        ),
+        (
+            "--distractors",
+            "distractors",
+            {"type": _numbers(2, int), "help": "min,max other meshes around (dataset mesh; 0,3)"},
+        ),
+        (
+            "--min-visib",
+            "min_visib",
+            {"type": float, "help": "redraw scenes showing less of the object (mesh; 0.3)"},
+        ),
+        (
             "--backgrounds",
             "backgrounds",
             {

@@ -64,6 +64,12 @@ class TrainConfig:
             model's +z pointing up in the image (180: any). An upright camera over objects
             standing on a table needs far fewer views learned: LINEMOD's own templates span
             +-45 (Hinterstoisser et al., ACCV 2012).
+        occluders: dataset "mesh": ``[min, max]`` count of the other meshes drawn in front of
+            the object (0.7-0.95 of its depth, so that they hide part of it).
+        distractors: dataset "mesh": ``[min, max]`` count of the other meshes drawn around and
+            behind it (0.95-1.4 of its depth), the clutter a detector's box also holds.
+        min_visib: dataset "mesh": a scene where less than this fraction of the object is
+            visible is drawn again (BOP's test targets go down to 0.1).
         backgrounds: a folder of photographs to render over. Dataset "mesh": the objects' crops
             over them (None: procedural clutter). Dataset "toy": the swab scenes over flat
             colours (black among them), procedural clutter and these photographs
@@ -140,6 +146,9 @@ class TrainConfig:
     distance: list[float] | None = None
     min_elevation_deg: float = 0.0
     inplane_deg: float = 180.0
+    occluders: list[int] = dataclasses.field(default_factory=lambda: [0, 2])
+    distractors: list[int] = dataclasses.field(default_factory=lambda: [0, 3])
+    min_visib: float = 0.3
     backgrounds: str | None = None
     decoder: dict[str, Any] | None = None
     field: str = "distance"
@@ -296,6 +305,13 @@ def _check_mesh_data(c: TrainConfig, need_data: bool) -> None:
         raise ValueError(f"distance: expected min <= max, got {c.distance!r}")
     _want_real(c, "min_elevation_deg", lo=-90.0, lo_open=False, hi=90.0)
     _want_real(c, "inplane_deg", lo_open=False, hi=180.0)
+    for name in ("occluders", "distractors"):
+        v = getattr(c, name)
+        pair = isinstance(v, (list, tuple)) and len(v) == 2 and all(_is_int(x) for x in v)
+        if not (pair and 0 <= v[0] <= v[1] <= 20):
+            want = "[min, max] integers, 0 <= min <= max <= 20"
+            raise ValueError(f"{name}: expected {want}, got {v!r}")
+    _want_real(c, "min_visib", lo=0.0, lo_open=False, hi=1.0)
     if c.obj_ids is not None and not (
         isinstance(c.obj_ids, (list, tuple)) and all(_is_int(i) and i >= 0 for i in c.obj_ids)
     ):

@@ -127,5 +127,8 @@ def mesh_source(config: TrainConfig):
         symmetries=symmetries,
         min_elevation_deg=float(config.min_elevation_deg),
         inplane_deg=float(config.inplane_deg),
+        occluders=(int(config.occluders[0]), int(config.occluders[1])),
+        distractors=(int(config.distractors[0]), int(config.distractors[1])),
+        min_visib=float(config.min_visib),
         seed=config.seed,
     )
