@@ -3,13 +3,13 @@
     python tools/lmo_field_bias.py [--root ../shared/data/lmo] [--backgrounds DIR] [--n 48] \
         [--out docs/images/lmo_field_bias.png]
 
-Renders ``--n`` crops of the eight LM-O meshes the way the shipped model was trained (LINEMOD
-camera, 500-1300 mm, in-plane within 45 degrees, over the photographs in ``--backgrounds``; pass a
-folder the model did not train over), runs the shipped network on each and compares its
-distances with the true ones (each object pixel's distance to the projected keypoint, px of the
-128 px crop), in bands of the true distance up to the 64 px the fields are trained within. It
-prints the median and mean signed error per band and draws the median against the true distance.
-No LM-O frame is read.
+Renders ``--n`` crops of the eight LM-O meshes the way the shipped model was trained (the
+recipe in its checkpoint: LINEMOD camera, 500-1300 mm, in-plane within 45 degrees), over the
+photographs in ``--backgrounds`` (pass a folder the model did not train over), runs the shipped
+network on each and compares its distances with the true ones (each object pixel's distance to
+the projected keypoint, px of the 128 px crop), in bands of the true distance up to the 64 px the
+fields are trained within. It prints the median and mean signed error per band and draws the
+median against the true distance. No LM-O frame is read.
 """
 
 from __future__ import annotations
@@ -32,20 +32,19 @@ def signed_errors(root: Path, backgrounds: Path, n: int, seed: int = 999) -> dic
     from kdfvote.training import TrainConfig
     from kdfvote.training.mesh_source import mesh_source
 
-    cfg = TrainConfig(
-        dataset="mesh",
-        meshes=sorted(str(p) for p in (root / "models").glob("obj_*.ply")),
-        camera=[572.4114, 573.57043, 325.2611, 242.04899],
-        image_size=[640, 480],
-        distance=[500.0, 1300.0],
-        inplane_deg=45.0,
+    base = PoseEstimator.pretrained("lmo", obj_id=1)
+    # the shipped model's own training recipe (camera, depths, in-plane range, input size), with
+    # the meshes read from ``root`` and the photographs from ``backgrounds``
+    recipe = dict(base.network.checkpoint_meta["config"])
+    recipe.update(
+        meshes=[str(root / "models" / Path(m).name) for m in recipe["meshes"]],
         backgrounds=str(backgrounds),
-        input_size=128,
         dataset_size=n,
         seed=seed,
-    ).validate()
-    crops = mesh_source(cfg)
-    base = PoseEstimator.pretrained("lmo", obj_id=1)
+        pretrained=None,
+        resume=None,
+    )
+    crops = mesh_source(TrainConfig.from_dict(recipe).validate())
     out: dict[tuple[int, int], list[np.ndarray]] = {b: [] for b in BANDS}
     for i in tqdm(range(len(crops)), desc="crops", unit="crop"):
         item = crops[i]
