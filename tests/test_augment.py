@@ -183,10 +183,34 @@ class TestPhotometric:
             photometric(img, rng_a), photometric(img, rng_b, **PHOTOMETRIC_SETTINGS)
         )
 
+    def test_jpeg(self):
+        """A JPEG round trip: 8x8 blocks and halved colour resolution, stronger at a lower
+        quality; the streams of settings without it are unchanged."""
+        rng0 = np.random.default_rng(5)
+        img = np.repeat(np.repeat(rng0.integers(0, 256, (8, 8, 3), dtype=np.uint8), 6, 0), 6, 1)
+        still = dict(brightness=0, contrast=0, saturation=0, hue=0, blur_prob=0, noise_std=(0, 0))
+
+        def change(quality, prob=1.0):
+            out = photometric(img, np.random.default_rng(1), jpeg_prob=prob,
+                              jpeg_quality=quality, **still)  # fmt: skip
+            return float(np.abs(out.astype(float) - img).mean())
+
+        assert change((20, 20)) > 2 * change((95, 95)) > 0
+        assert change((20, 20), prob=0.0) == 0.0
+        # off (the default), the other draws are as before JPEG existed
+        a = photometric(img, np.random.default_rng(2))
+        b = photometric(img, np.random.default_rng(2), jpeg_prob=0.0, jpeg_quality=(10, 10))
+        np.testing.assert_array_equal(a, b)
+        with pytest.raises(ValueError, match="jpeg_quality"):
+            photometric(img, np.random.default_rng(), jpeg_quality=(0, 50))
+        with pytest.raises(ValueError, match="jpeg_prob"):
+            photometric(img, np.random.default_rng(), jpeg_prob=-0.1)
+
     @pytest.mark.parametrize(
         "bad, words",
         [
             ({"blur": 1}, r"unknown setting\(s\) \['blur'\]"),
+            ({"jpeg_quality": (50, 101)}, "jpeg_quality: expected 1 <= min"),
             ({"blur_sigma": (0, 1)}, "blur_sigma: expected 0 < min"),
             ({"blur_sigma": 1.0}, "blur_sigma expected a \\(min, max\\) pair"),
             ({"noise_std": (4, 2)}, "noise_std: expected 0 <= min <= max"),

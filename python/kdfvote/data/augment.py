@@ -262,13 +262,19 @@ def photometric(
     blur_prob: float = 0.3,
     blur_sigma: tuple[float, float] = (0.3, 1.2),
     noise_std: tuple[float, float] = (0, 8),
+    jpeg_prob: float = 0.0,
+    jpeg_quality: tuple[float, float] = (50, 95),
 ) -> np.ndarray:
-    """Colour jitter, optional Gaussian blur and Gaussian noise on an RGB uint8 image.
+    """Colour jitter, optional Gaussian blur, Gaussian noise and JPEG compression on an RGB uint8
+    image.
 
     In this order: brightness (x factor in [1-b, 1+b]), contrast (blend with the mean grey by a
     factor in [1-c, 1+c]), saturation (blend with the grey image), hue (shift by up to ``hue`` of a
     full turn), with probability ``blur_prob`` a Gaussian blur (sigma uniform in ``blur_sigma``,
-    pixels), then additive noise with a standard deviation uniform in ``noise_std`` (grey levels).
+    pixels), then additive noise with a standard deviation uniform in ``noise_std`` (grey levels),
+    and last, with probability ``jpeg_prob``, a JPEG round trip at a quality uniform in
+    ``jpeg_quality`` (1-100): the 8x8 blocks, ringing and halved colour resolution of a camera's or
+    a video's compression, which a render has none of.
     The keywords are :data:`PHOTOMETRIC_SETTINGS`; a training run takes them as
     ``TrainConfig.photometric`` (``kdfvote train --photometric JSON``).
 
@@ -291,8 +297,12 @@ def photometric(
     ):
         if not (0 <= v and np.isfinite(v)):
             raise ValueError(f"{name}: expected a finite value >= 0, got {v!r}")
-    if not 0 <= blur_prob <= 1:
-        raise ValueError(f"blur_prob: expected a probability in [0, 1], got {blur_prob!r}")
+    for name, prob in (("blur_prob", blur_prob), ("jpeg_prob", jpeg_prob)):
+        if not 0 <= prob <= 1:
+            raise ValueError(f"{name}: expected a probability in [0, 1], got {prob!r}")
+    q_lo, q_hi = _range(jpeg_quality, "jpeg_quality")
+    if not 1 <= q_lo <= q_hi <= 100:
+        raise ValueError(f"jpeg_quality: expected 1 <= min <= max <= 100, got {jpeg_quality!r}")
     n_lo, n_hi = _range(noise_std, "noise_std")
     b_lo, b_hi = _range(blur_sigma, "blur_sigma")
     if b_lo <= 0:
@@ -304,6 +314,8 @@ def photometric(
     do_blur = bool(rng.random() < blur_prob)
     sigma = float(rng.uniform(b_lo, b_hi))
     std = float(rng.uniform(n_lo, n_hi))
+    # (drawn only where asked for: the streams of settings without it stay as they were)
+    jpeg = int(round(rng.uniform(q_lo, q_hi))) if jpeg_prob > 0 and rng.random() < jpeg_prob else 0
 
     x: np.ndarray = img.astype(np.float32)  # stays float32: Python scalars do not widen it
     x *= 1.0 + brightness * b
@@ -320,7 +332,13 @@ def photometric(
         x = cv2.GaussianBlur(x, (0, 0), sigmaX=float(sigma))
     if std > 0:
         x = x + rng.standard_normal(x.shape, dtype=np.float32) * np.float32(std)
-    return np.clip(np.rint(x), 0, 255).astype(np.uint8)
+    out = np.clip(np.rint(x), 0, 255).astype(np.uint8)
+    if jpeg:
+        ok, data = cv2.imencode(".jpg", out[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, jpeg])
+        if not ok:  # pragma: no cover - OpenCV encodes any (H, W, 3) uint8
+            raise RuntimeError("OpenCV could not JPEG-encode the image")
+        out = cv2.imdecode(data, cv2.IMREAD_COLOR)[..., ::-1].copy()
+    return out
 
 
 def crop_scale(crop: Any) -> float:
