@@ -122,6 +122,25 @@ class TestObjectCrops:
         assert turns[0].max() <= 20 + 1e-6
         assert turns[1].max() > 90  # the default turns the camera all the way round
 
+    def test_specular_highlights(self, two_boxes):
+        """A highlight range renders the same scenes (poses, masks, keypoints, backgrounds) with
+        brighter objects; the default (0, 0) is Lambert alone."""
+        meshes, kps = two_boxes
+        plain = ObjectCrops(meshes, kps, 6, size=48, distance=(400, 600), seed=4)
+        off = ObjectCrops(meshes, kps, 6, size=48, distance=(400, 600), seed=4, specular=(0, 0))
+        shiny = ObjectCrops(meshes, kps, 6, size=48, distance=(400, 600), seed=4, specular=(1, 1))
+        brighter = 0
+        for i in range(6):
+            assert np.array_equal(plain[i]["image"], off[i]["image"])
+            a, b = plain[i], shiny[i]
+            for key in ("R", "t", "keypoints_2d", "mask", "seg"):
+                np.testing.assert_array_equal(a[key], b[key])
+            m, bg = a["mask"], a["seg"] == 0
+            np.testing.assert_array_equal(a["image"][bg], b["image"][bg])
+            assert (b["image"][m].astype(int) >= a["image"][m].astype(int) - 1).all()
+            brighter += int(b["image"][m].astype(int).sum() > a["image"][m].astype(int).sum())
+        assert brighter >= 5
+
     def test_bad_arguments(self, two_boxes):
         meshes, kps = two_boxes
         with pytest.raises(ValueError, match="meshes"):
@@ -134,6 +153,9 @@ class TestObjectCrops:
             ObjectCrops(meshes, kps, 3.0)
         with pytest.raises(ValueError, match="backgrounds"):
             ObjectCrops(meshes, kps, 3, backgrounds="/nonexistent/folder")
+        for bad in ((0.5, 0.2), (0.0, 1.5), (-0.1, 0.3)):
+            with pytest.raises(ValueError, match="specular: expected"):
+                ObjectCrops(meshes, kps, 3, specular=bad)
         with pytest.raises(ValueError, match="box: expected 'visible' or 'object'"):
             ObjectCrops(meshes, kps, 3, box="amodal")
         ds = ObjectCrops(meshes, kps, 3)
@@ -354,7 +376,7 @@ def test_train_mesh_end_to_end(tmp_path):
             "--n", "8", "--input-size", "32", "--batch-size", "4",
             "--steps", "2", "--workers", "0", "--out", str(out), "--no-progress",
             "--sensor-resolution", "--occluders", "1,1", "--distractors", "0,4",
-            "--min-visib", "0.1",
+            "--min-visib", "0.1", "--specular", "0,0.5",
         ]
     )  # fmt: skip
     assert code == 0
@@ -363,6 +385,7 @@ def test_train_mesh_end_to_end(tmp_path):
     assert net.checkpoint_meta["config"]["occluders"] == [1, 1]
     assert net.checkpoint_meta["config"]["distractors"] == [0, 4]
     assert net.checkpoint_meta["config"]["min_visib"] == 0.1
+    assert net.checkpoint_meta["config"]["specular"] == [0.0, 0.5]
     assert net.backbone_name == "efficientnet-lite0" and net.obj_ids == [3, 7]
     assert net.checkpoint_meta["config"]["pretrained"] == "imagenet"
     assert net.checkpoint_meta["config"]["inplane_deg"] == 45.0
@@ -389,6 +412,7 @@ def test_train_mesh_rejects_bad_input(tmp_path, capsys):
         (["--mesh", str(tmp_path / "a.ply"), "--occluders", "3,1"], "occluders: expected"),
         (["--mesh", str(tmp_path / "a.ply"), "--distractors", "-1,2"], "distractors: expected"),
         (["--mesh", str(tmp_path / "a.ply"), "--min-visib", "1.5"], "min_visib: expected"),
+        (["--mesh", str(tmp_path / "a.ply"), "--specular", "0.5,2"], "specular: expected"),
     ]:
         code = main(["train", *argv, "--out", str(tmp_path / "run")])
         assert code != 0

@@ -172,6 +172,29 @@ class TestShading:
         flipped = (rot([1, 0, 0], 180), [0, 0, 400.0])
         assert render(sq, flipped, K, W, H, cull_backfaces=True).foreground.any()
 
+    def test_highlight(self):
+        """``specular`` adds a white Blinn-Phong lobe: brightest where the normal halves light and
+        view (here the image centre, light from the camera), narrower for a larger exponent, and
+        nothing at all where the light does not reach."""
+        big, pose = square(400.0), (EYE, [0, 0, 400.0])
+        matte = render(big, pose, K, W, H, colors=(0.5, 0.2, 0.2)).rgb.astype(int)
+        assert np.array_equal(
+            matte, render(big, pose, K, W, H, colors=(0.5, 0.2, 0.2), specular=0.0).rgb
+        )
+        soft, sharp = (
+            render(big, pose, K, W, H, colors=(0.5, 0.2, 0.2), specular=0.4, shininess=n).rgb
+            for n in (4.0, 2000.0)
+        )
+        lift = [x.astype(int) - matte for x in (soft, sharp)]
+        for d in lift:  # white: the same on every channel, most at the centre
+            assert abs(d[119, 159, 0] - round(0.4 * 255)) <= 1
+            assert np.abs(d[..., 0] - d[..., 1]).max() <= 1  # rounding
+            assert d[119, 159, 0] >= d[..., 0].max() - 1
+        assert lift[0][119, 10, 0] > 40 and lift[1][119, 10, 0] == 0  # 150 px off the axis
+        lit_from_behind = {"light": (0.0, 0.0, 1.0), "specular": 0.4, "ambient": 0.5}
+        dark = render(big, (rot([1, 0, 0], 180), [0, 0, 400.0]), K, W, H, **lit_from_behind)
+        assert dark.rgb.max() <= round(0.7 * 0.5 * 255)
+
     def test_near_plane_drops_triangles(self):
         r = render(square(20.0), (EYE, [0, 0, 5.0]), K, W, H, near=10.0)
         assert not r.foreground.any()
@@ -237,6 +260,10 @@ class TestErrors:
             ({"ambient": 1.5}, "ambient"),
             ({"light": (0, 0, 0)}, "light"),
             ({"near": 0.0}, "near"),
+            ({"specular": 1.5}, "specular"),
+            ({"specular": -0.1}, "specular"),
+            ({"shininess": 0.0}, "shininess"),
+            ({"shininess": np.inf}, "shininess"),
             ({"poses": [(EYE, [0, 0, 1]), (EYE, [0, 0, 2])]}, "poses"),
             ({"poses": (EYE, [0, 0, np.nan])}, "poses"),
             ({"poses": np.zeros((3, 3))}, "poses"),
@@ -273,6 +300,7 @@ class TestErrors:
             ({"height": 4.0}, "height: expected an integer"),
             ({"ambient": True}, "ambient: expected a real number"),
             ({"near": "1"}, "near: expected a real number"),
+            ({"specular": True}, "specular: expected a real number"),
             ({"num_threads": True}, "num_threads: expected None or an integer"),
         ],
     )
@@ -282,7 +310,8 @@ class TestErrors:
         from kdfvote import _core
 
         m = cube()
-        args = {"width": 8, "height": 8, "ambient": 0.3, "near": 1.0, "num_threads": None}
+        args = {"width": 8, "height": 8, "ambient": 0.3, "near": 1.0, "num_threads": None,
+                "specular": None}  # fmt: skip
         args.update(scalars)
         with pytest.raises(TypeError, match=match):
             _core.rasterize(
@@ -291,7 +320,7 @@ class TestErrors:
                 np.ones(1, np.int64), K[None], args["width"], args["height"],
                 light=[0.0, 0.0, 1.0], ambient=args["ambient"], near=args["near"],
                 cull_backfaces=False, default_color=[1.0, 1.0, 1.0],
-                num_threads=args["num_threads"],
+                specular=args["specular"], num_threads=args["num_threads"],
             )  # fmt: skip
 
     def test_too_much_output_is_refused_before_allocating(self):

@@ -94,5 +94,7 @@ def rasterize(
     near: float,
     cull_backfaces: bool,
     default_color: tuple[float, float, float] | list[float],
+    specular: float | None = None,
+    shininess: float | None = None,
     num_threads: int | None = None,
 ) -> tuple[npt.NDArray[np.uint8], npt.NDArray[np.float32], npt.NDArray[np.int32]]: ...

@@ -143,6 +143,11 @@ def _mesh_options() -> list[tuple[Any, str, dict]]:
             {"type": float, "help": "redraw scenes showing less of the object (mesh; 0.3)"},
         ),
         (
+            "--specular",
+            "specular",
+            {"type": _numbers(2, float), "help": "min,max highlight strength in [0, 1] (mesh; 0,0)"},
+        ),
+        (
             "--backgrounds",
             "backgrounds",
             {

@@ -21,7 +21,9 @@ training image (``kdfvote train --mesh``, the shipped LM-O model). Item ``i`` sh
 3. **Clutter**: 0-2 other meshes in front of the object (occluders, 0.7-0.95 of its depth, aimed
    near it), 0-3 beside and behind it (distractors), each in its own colours or a random flat
    colour, and sometimes a flat random shape painted over everything (an occluder of no class).
-4. **Light and camera**: a random light direction and ambient level, a colour gain per object,
+4. **Light and camera**: a random light direction and ambient level, a white highlight of a
+   strength drawn from ``specular`` (Blinn-Phong, exponent log-uniform in 8-128; off by default)
+   as glossy plastic and metal show one, a colour gain per object,
    then the window composited over a background (:func:`kdfvote.data.backgrounds.
    random_background`: real photographs from ``backgrounds``, else procedural clutter) and
    :func:`kdfvote.data.augment.photometric` by the training set.
@@ -134,6 +136,9 @@ class ObjectCrops:
         inplane_deg, jitter: see :func:`kdfvote.data.synth.sample_pose`.
         scale_range, crop_jitter: the crop's enlargement of the box and its centre's shift.
         min_visib: resample a scene where less of the object than this is visible.
+        specular: (min, max) strength of the scene's highlight in [0, 1], drawn with its exponent
+            for every scene when max > 0, from a stream of its own: a seed's scenes are the same
+            with highlights or without (the default (0, 0), Lambert alone).
         box: what the crop is cut around: "visible", the box of the object's visible pixels
             (what a detector reports, and BOP's ``bbox_visib`` that ``kdfvote eval --boxes gt``
             uses; the scene is rendered again through the tighter crop), or "object", the
@@ -162,6 +167,7 @@ class ObjectCrops:
         scale_range: tuple[float, float] = (1.1, 1.5),
         crop_jitter: float = 0.15,
         min_visib: float = 0.3,
+        specular: tuple[float, float] = (0.0, 0.0),
         box: str = "visible",
         seed: int = 0,
     ) -> None:
@@ -196,6 +202,9 @@ class ObjectCrops:
         self.scale_range = _pair(scale_range, "scale_range", positive=True)
         self.inplane_deg, self.jitter = float(inplane_deg), float(jitter)
         self.crop_jitter, self.min_visib = float(crop_jitter), float(min_visib)
+        self.specular = _pair(specular, "specular")
+        if self.specular[1] > 1.0:
+            raise ValueError(f"specular: expected 0 <= min <= max <= 1, got {specular!r}")
         if box not in ("visible", "object"):
             raise ValueError(f"box: expected 'visible' or 'object', got {box!r}")
         self.box = box
@@ -239,7 +248,10 @@ class ObjectCrops:
             i += self.n
         if not 0 <= i < self.n:
             raise IndexError(f"index: {index} out of range for {self.n} items")
-        return self._item(i, np.random.default_rng([self.seed, i] if e == 0 else [self.seed, i, e]))
+        key = [self.seed, i] if e == 0 else [self.seed, i, e]
+        # the highlights draw from a stream of their own: a scene is the same with them or without
+        shine = np.random.default_rng([*key, 2**32]) if self.specular[1] > 0 else None
+        return self._item(i, np.random.default_rng(key), shine)
 
     # --------------------------------------------------------------------------------- scenes
     def _pose(self, rng: np.random.Generator, obj_id: int) -> tuple[np.ndarray, np.ndarray]:
@@ -288,14 +300,18 @@ class ObjectCrops:
             colors.append(tuple(float(c) for c in rng.uniform(0.05, 1.0, 3)) if flat else None)
         return poses, ids, colors
 
-    def _scene(self, rng, o: int, t, Kc, clutter: bool) -> dict[str, Any]:
+    def _scene(self, rng, o: int, t, Kc, clutter: bool, shine=None) -> dict[str, Any]:
         """What is drawn around the object: the others (camera-frame poses) and the light."""
         poses, ids, colors = self._others(rng, o, t, Kc) if clutter else ([], [], [])
         el = math.radians(rng.uniform(15, 90))
         az = rng.uniform(0, 2 * math.pi)
         light = (math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), -math.sin(el))
-        return {"poses": poses, "ids": ids, "colors": colors, "light": light,
-                "ambient": float(rng.uniform(0.15, 0.6))}  # fmt: skip
+        scene = {"poses": poses, "ids": ids, "colors": colors, "light": light,
+                 "ambient": float(rng.uniform(0.15, 0.6)), "specular": 0.0, "shininess": 32.0}  # fmt: skip
+        if shine is not None:
+            scene["specular"] = float(shine.uniform(*self.specular))
+            scene["shininess"] = float(np.exp(shine.uniform(math.log(8.0), math.log(128.0))))
+        return scene
 
     def _render(self, o: int, R, t, A, scene: dict[str, Any]):
         """The scene and the object alone through the crop ``A``'s camera."""
@@ -311,11 +327,13 @@ class ObjectCrops:
             colors=[[None, *scene["colors"]], [None]],
             light=scene["light"],
             ambient=scene["ambient"],
+            specular=scene["specular"],
+            shininess=scene["shininess"],
             num_threads=1,
         )
         return Kc, both, alone, ids
 
-    def _item(self, i: int, rng: np.random.Generator) -> dict[str, Any]:
+    def _item(self, i: int, rng: np.random.Generator, shine=None) -> dict[str, Any]:
         o = i % len(self.obj_ids)
         obj_id = self.obj_ids[o]
         for attempt in range(10):
@@ -323,7 +341,7 @@ class ObjectCrops:
             A, draw = self._crop(rng, obj_id, R, t)
             Kc = np.vstack([A, [0.0, 0.0, 1.0]]) @ self.K
             # the last tries without clutter, so that the object is seen
-            setting = self._scene(rng, o, t, Kc, clutter=attempt < 5)
+            setting = self._scene(rng, o, t, Kc, clutter=attempt < 5, shine=shine)
             Kc, scene, alone, classes = self._render(o, R, t, A, setting)
             n_all = int(alone.mask(0).sum())
             frac = scene.mask(0).sum() / n_all if n_all else 0.0

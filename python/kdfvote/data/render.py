@@ -16,7 +16,9 @@ pixel is covered when its centre lies inside a projected triangle. ``K``'s last 
   two-sided Lambert, ``colour * (ambient + (1 - ambient) * max(0, n . light))``, with ``light``
   the direction towards the light in camera coordinates (default: from the camera, (0, 0, -1)),
   smooth (area-weighted vertex) normals, and the mesh's vertex colours, an instance colour, or a
-  uniform grey.
+  uniform grey. ``specular > 0`` adds a white Blinn-Phong highlight,
+  ``specular * max(0, n . h)^shininess`` with ``h`` halfway between the light and the camera, as
+  glossy plastic and metal show it (default 0: Lambert alone).
 """
 
 from __future__ import annotations
@@ -172,19 +174,22 @@ def _threads(v: Any) -> int | None:
     return int(v)
 
 
-def _params(light, ambient, near, default_color) -> dict:
+def _params(light, ambient, near, default_color, specular=0.0, shininess=32.0) -> dict:
     light = _f64(light, "light").reshape(-1)
     if light.shape != (3,):
         raise ValueError(f"light: expected a direction (3,), got shape {light.shape}")
     dc = _f64(default_color, "default_color", np.float32).reshape(-1)
     if dc.shape != (3,):
         raise ValueError(f"default_color: expected RGB (3,), got shape {dc.shape}")
-    for name, v in (("ambient", ambient), ("near", near)):
+    named = (("ambient", ambient), ("near", near), ("specular", specular), ("shininess", shininess))
+    for name, v in named:
         if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, float, np.number)):
             raise TypeError(f"{name}: expected a number, got {v!r}")
     return {
         "light": [float(v) for v in light],
         "ambient": float(ambient),
+        "specular": float(specular),
+        "shininess": float(shininess),
         "near": float(near),
         "default_color": [float(v) for v in dc],
     }
@@ -204,6 +209,8 @@ def render_batch(
     near: float = 10.0,
     cull_backfaces: bool = False,
     default_color: Sequence[float] = DEFAULT_COLOR,
+    specular: float = 0.0,
+    shininess: float = 32.0,
     num_threads: int | None = None,
 ) -> list[RenderResult]:
     """Render N images in one call, in parallel in Rust.
@@ -218,7 +225,8 @@ def render_batch(
         mesh_ids: N sequences of indices into ``meshes`` (which meshes image n draws, in the
             order of its poses); None = every image draws all meshes in order.
         colors: None, or N entries of per-instance colours as in :func:`render`.
-        light, ambient, near, cull_backfaces, default_color: see :func:`render`.
+        light, ambient, near, cull_backfaces, default_color, specular, shininess: see
+            :func:`render`.
         num_threads: rayon threads (None = default).
 
     Returns:
@@ -259,7 +267,7 @@ def render_batch(
         h,
         cull_backfaces=_flag(cull_backfaces, "cull_backfaces"),
         num_threads=_threads(num_threads),
-        **_params(light, ambient, near, default_color),
+        **_params(light, ambient, near, default_color, specular, shininess),
     )
     return [RenderResult(rgb[i], depth[i], inst[i]) for i in range(n)]
 
@@ -288,6 +296,8 @@ def render(
     near: float = 10.0,
     cull_backfaces: bool = False,
     default_color: Sequence[float] = DEFAULT_COLOR,
+    specular: float = 0.0,
+    shininess: float = 32.0,
     num_threads: int | None = None,
 ) -> RenderResult:
     """Render one image of M meshes with a z-buffer.
@@ -305,6 +315,8 @@ def render(
         near: triangles with a vertex at camera z < near are dropped.
         cull_backfaces: drop faces whose (counter-clockwise) front looks away from the camera.
         default_color: RGB of meshes without colours.
+        specular: strength of a white Blinn-Phong highlight in [0, 1] (0 = matte).
+        shininess: its exponent (> 0); larger is a smaller, sharper highlight.
         num_threads: rayon threads (None = default).
 
     Returns:
@@ -328,5 +340,7 @@ def render(
         near=near,
         cull_backfaces=cull_backfaces,
         default_color=default_color,
+        specular=specular,
+        shininess=shininess,
         num_threads=num_threads,
     )[0]

@@ -70,6 +70,8 @@ class TrainConfig:
             behind it (0.95-1.4 of its depth), the clutter a detector's box also holds.
         min_visib: dataset "mesh": a scene where less than this fraction of the object is
             visible is drawn again (BOP's test targets go down to 0.1).
+        specular: dataset "mesh": ``[min, max]`` strength in [0, 1] of a white Blinn-Phong
+            highlight drawn for each scene (``[0, 0]``: Lambert alone, the scenes of before).
         backgrounds: a folder of photographs to render over. Dataset "mesh": the objects' crops
             over them (None: procedural clutter). Dataset "toy": the swab scenes over flat
             colours (black among them), procedural clutter and these photographs
@@ -149,6 +151,7 @@ class TrainConfig:
     occluders: list[int] = dataclasses.field(default_factory=lambda: [0, 2])
     distractors: list[int] = dataclasses.field(default_factory=lambda: [0, 3])
     min_visib: float = 0.3
+    specular: list[float] = dataclasses.field(default_factory=lambda: [0.0, 0.0])
     backgrounds: str | None = None
     decoder: dict[str, Any] | None = None
     field: str = "distance"
@@ -312,6 +315,10 @@ def _check_mesh_data(c: TrainConfig, need_data: bool) -> None:
             want = "[min, max] integers, 0 <= min <= max <= 20"
             raise ValueError(f"{name}: expected {want}, got {v!r}")
     _want_real(c, "min_visib", lo=0.0, lo_open=False, hi=1.0)
+    v = c.specular
+    pair = isinstance(v, (list, tuple)) and len(v) == 2
+    if not (pair and all(_is_real(x) for x in v) and 0 <= v[0] <= v[1] <= 1):
+        raise ValueError(f"specular: expected [min, max] numbers, 0 <= min <= max <= 1, got {v!r}")
     if c.obj_ids is not None and not (
         isinstance(c.obj_ids, (list, tuple)) and all(_is_int(i) and i >= 0 for i in c.obj_ids)
     ):

@@ -130,5 +130,6 @@ def mesh_source(config: TrainConfig):
         occluders=(int(config.occluders[0]), int(config.occluders[1])),
         distractors=(int(config.distractors[0]), int(config.distractors[1])),
         min_visib=float(config.min_visib),
+        specular=(float(config.specular[0]), float(config.specular[1])),
         seed=config.seed,
     )

@@ -40,7 +40,8 @@ type Rendered<'py> = (
 #[pyfunction]
 #[pyo3(signature = (
     vertices, faces, colors, mesh_ids, poses, instance_colors, counts, intrinsics, width, height,
-    *, light, ambient, near, cull_backfaces, default_color, num_threads=None
+    *, light, ambient, near, cull_backfaces, default_color, specular=None, shininess=None,
+    num_threads=None
 ))]
 #[allow(clippy::too_many_arguments)]
 pub fn rasterize<'py>(
@@ -60,6 +61,8 @@ pub fn rasterize<'py>(
     near: &Bound<'py, PyAny>,
     cull_backfaces: bool,
     default_color: [f32; 3],
+    specular: Option<&Bound<'py, PyAny>>,
+    shininess: Option<&Bound<'py, PyAny>>,
     num_threads: Option<&Bound<'py, PyAny>>,
 ) -> PyResult<Rendered<'py>> {
     // checked as the vote's arguments are: PyO3 alone would take a bool as 1 or 1.0
@@ -67,6 +70,10 @@ pub fn rasterize<'py>(
     let height: usize = args::integer(height, "height")?;
     let ambient = args::real(ambient, "ambient")?;
     let near = args::real(near, "near")?;
+    // None = the core's default: matte
+    let matte = RenderParams::default();
+    let specular = specular.map_or(Ok(matte.specular), |v| args::real(v, "specular"))?;
+    let shininess = shininess.map_or(Ok(matte.shininess), |v| args::real(v, "shininess"))?;
     let num_threads = args::threads(num_threads)?;
     let n_meshes = vertices.len();
     if faces.len() != n_meshes || colors.len() != n_meshes {
@@ -180,6 +187,8 @@ pub fn rasterize<'py>(
         height,
         light,
         ambient,
+        specular,
+        shininess,
         near,
         cull_backfaces,
         default_color,

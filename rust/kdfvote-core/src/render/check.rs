@@ -32,6 +32,20 @@ pub(crate) fn check_params(p: &RenderParams) -> Result<(), RenderError> {
     if !(0.0..=1.0).contains(&p.ambient) {
         return Err(param("ambient", "a value in [0, 1]", p.ambient.to_string()));
     }
+    if !(0.0..=1.0).contains(&p.specular) {
+        return Err(param(
+            "specular",
+            "a value in [0, 1]",
+            p.specular.to_string(),
+        ));
+    }
+    if !(p.shininess.is_finite() && p.shininess > 0.0) {
+        return Err(param(
+            "shininess",
+            "a finite value > 0",
+            p.shininess.to_string(),
+        ));
+    }
     if !(p.near.is_finite() && p.near > 0.0) {
         return Err(param("near", "a finite value > 0", p.near.to_string()));
     }

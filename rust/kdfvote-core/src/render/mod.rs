@@ -17,7 +17,9 @@
 //!   two-sided: the interpolated normal is flipped to face the camera.
 //! - Shading: `colour * (ambient + (1 - ambient) * max(0, n . light))`, `light` the direction
 //!   towards the light in the camera frame; vertex colours (or the instance's colour) are
-//!   interpolated perspective-correctly, as are the area-weighted vertex normals.
+//!   interpolated perspective-correctly, as are the area-weighted vertex normals. With
+//!   `specular > 0` a white Blinn-Phong highlight, `specular * max(0, n . h)^shininess` (`h`
+//!   halfway between the light and the camera), is added where the light reaches the surface.
 //!
 //! Output is a pure function of the inputs: triangles are visited in a fixed order in every band
 //! and ties in depth go to the first triangle drawn, whatever the number of threads.
@@ -46,8 +48,8 @@ use rayon::prelude::*;
 ///
 /// # Errors
 /// [`RenderError::Parameter`] or [`RenderError::Shape`] naming the argument (`width`, `height`,
-/// `light`, `ambient`, `near`, `vertices`, `faces`, `colors`, `K`, `mesh_ids`, `poses`,
-/// `meshes`); [`RenderError::OutOfMemory`] when the frames cannot be allocated.
+/// `light`, `ambient`, `specular`, `shininess`, `near`, `vertices`, `faces`, `colors`, `K`,
+/// `mesh_ids`, `poses`, `meshes`); [`RenderError::OutOfMemory`] when the frames cannot be allocated.
 pub fn render(
     meshes: &[Mesh<'_>],
     views: &[View<'_>],

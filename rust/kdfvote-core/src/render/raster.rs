@@ -1,6 +1,6 @@
 //! The rasterizer: per view, transform the instances' vertices and set up their triangles, bin
 //! them by bands of rows, then per band a z-buffer pass (nearest triangle per pixel, ties to the
-//! first drawn) and a shading pass (perspective-correct colours and normals, two-sided Lambert).
+//! first drawn) and a shading pass (perspective-correct colours and normals, two-sided Lambert and an optional Blinn-Phong highlight).
 
 use crate::render::geometry::{cross, dot, inverse_k, rot, sub, vert};
 use crate::render::scene::{Mesh, RenderParams, View};
@@ -250,8 +250,28 @@ fn render_band(
             cosl = -cosl; // two-sided: use the side facing the camera
         }
         let shade = amb + (1.0 - amb) * cosl.max(0.0);
+        // Blinn-Phong: a white highlight where the normal halves light and view; real plastic and
+        // metal show one, and a network trained on Lambert alone has never seen it
+        let mut highlight = 0.0;
+        if p.specular > 0.0 && cosl > 0.0 && nn > 0.0 {
+            let rn = dot(ray, ray).sqrt();
+            let h = [
+                light[0] - ray[0] / rn,
+                light[1] - ray[1] / rn,
+                light[2] - ray[2] / rn,
+            ];
+            let hn = dot(h, h).sqrt();
+            if hn > 0.0 {
+                let side = if dot(n, ray) > 0.0 { -1.0 } else { 1.0 };
+                let cosh = side * dot(n, h) / (nn * hn);
+                if cosh > 0.0 {
+                    highlight = p.specular * cosh.powf(p.shininess);
+                }
+            }
+        }
         for d in 0..3 {
-            rgb[3 * o + d] = (col[d] * shade * 255.0).round().clamp(0.0, 255.0) as u8;
+            let v = col[d] * shade + highlight;
+            rgb[3 * o + d] = (v * 255.0).round().clamp(0.0, 255.0) as u8;
         }
         depth[o] = z as f32;
         inst[o] = t.inst as i32 + 1;

@@ -36,6 +36,10 @@ pub struct RenderParams {
     pub light: [f64; 3],
     /// Ambient fraction in [0, 1].
     pub ambient: f64,
+    /// Strength of a white Blinn-Phong highlight in [0, 1] (0 = matte, Lambert alone).
+    pub specular: f64,
+    /// Blinn-Phong exponent (> 0): larger is a smaller, sharper highlight.
+    pub shininess: f64,
     /// Triangles with a vertex at camera z < near are dropped.
     pub near: f64,
     pub cull_backfaces: bool,
@@ -50,6 +54,8 @@ impl Default for RenderParams {
             height: 480,
             light: [0.0, 0.0, -1.0],
             ambient: 0.3,
+            specular: 0.0,
+            shininess: 32.0,
             near: 10.0,
             cull_backfaces: false,
             default_color: [0.7, 0.7, 0.7],

@@ -1,5 +1,5 @@
-//! The renderer end to end: extents, analytic depth, occlusion, the near plane, culling, input
-//! errors, and the same frames on any number of threads.
+//! The renderer end to end: extents, analytic depth, occlusion, the near plane, culling, the
+//! highlight, input errors, and the same frames on any number of threads.
 
 use crate::alloc::try_zeroed;
 use crate::render::error::RenderError;
@@ -233,6 +233,19 @@ fn bad_inputs_are_errors() {
         ..params()
     };
     assert_eq!(arg(render(&[good], &view, &p).unwrap_err()), "ambient");
+    for (specular, shininess, name) in [
+        (-0.1, 32.0, "specular"),
+        (1.5, 32.0, "specular"),
+        (0.5, 0.0, "shininess"),
+        (0.5, f64::NAN, "shininess"),
+    ] {
+        let p = RenderParams {
+            specular,
+            shininess,
+            ..params()
+        };
+        assert_eq!(arg(render(&[good], &view, &p).unwrap_err()), name);
+    }
     let far = [inst(3, EYE, [0.0, 0.0, 100.0])];
     let v2 = [View {
         intrinsics: K,
@@ -281,4 +294,50 @@ fn same_result_on_one_or_many_threads() {
         .unwrap()
         .install(|| render(&m, &views, &params()).unwrap());
     assert_eq!(one, many);
+}
+
+/// A plane facing the camera, lit from the camera: the highlight is brightest at the centre of
+/// the image (where the normal halves light and view) and falls off, more sharply for a larger
+/// exponent; with `specular = 0` the frame is Lambert's alone.
+#[test]
+fn the_highlight_peaks_where_the_normal_halves_light_and_view() {
+    let (v, f) = square(40.0);
+    let m = [Mesh {
+        vertices: &v,
+        faces: &f,
+        colors: None,
+    }];
+    let insts = [inst(0, EYE, [0.0, 0.0, 100.0])];
+    let views = [View {
+        intrinsics: K,
+        instances: &insts,
+    }];
+    let frame = |specular: f64, shininess: f64| {
+        let p = RenderParams {
+            specular,
+            shininess,
+            ..params()
+        };
+        render(&m, &views, &p).unwrap().rgb
+    };
+    let matte = frame(0.0, 32.0);
+    let lambert = RenderParams {
+        specular: 0.0,
+        ..params()
+    };
+    assert_eq!(matte, render(&m, &views, &lambert).unwrap().rgb);
+    // pixel (row 23, col 31) is next to the principal point: the ray is nearly the normal
+    let at = |rgb: &[u8], i: usize, j: usize| rgb[3 * (i * 64 + j)] as i32;
+    let (soft, sharp) = (frame(0.2, 4.0), frame(0.2, 1024.0));
+    let centre = at(&matte, 23, 31);
+    assert!(
+        at(&soft, 23, 31) > centre + 40,
+        "{} vs {centre}",
+        at(&soft, 23, 31)
+    );
+    assert!(at(&sharp, 23, 31) > centre + 40);
+    // 30 pixels off the axis, the ray is 17 degrees from the normal: the sharp lobe is gone
+    assert!(at(&soft, 23, 1) > at(&matte, 23, 1) + 20);
+    assert!(at(&sharp, 23, 1) <= at(&matte, 23, 1) + 1);
+    assert!(at(&soft, 23, 1) < at(&soft, 23, 31));
 }
