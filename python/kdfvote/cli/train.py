@@ -145,7 +145,7 @@ def _mesh_options() -> list[tuple[Any, str, dict]]:
         (
             "--specular",
             "specular",
-            {"type": _numbers(2, float), "help": "min,max highlight strength in [0, 1] (mesh; 0,0)"},
+            {"type": _numbers(2, float), "help": "min,max highlight in [0, 1] (dataset mesh; 0,0)"},
         ),
         (
             "--backgrounds",

@@ -307,7 +307,8 @@ class ObjectCrops:
         az = rng.uniform(0, 2 * math.pi)
         light = (math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), -math.sin(el))
         scene = {"poses": poses, "ids": ids, "colors": colors, "light": light,
-                 "ambient": float(rng.uniform(0.15, 0.6)), "specular": 0.0, "shininess": 32.0}  # fmt: skip
+                 "ambient": float(rng.uniform(0.15, 0.6)),
+                 "specular": 0.0, "shininess": 32.0}  # fmt: skip
         if shine is not None:
             scene["specular"] = float(shine.uniform(*self.specular))
             scene["shininess"] = float(np.exp(shine.uniform(math.log(8.0), math.log(128.0))))
