@@ -44,11 +44,13 @@ ROOT = Path(__file__).resolve().parents[1]
 LMO_IDS = (1, 5, 6, 8, 9, 10, 11, 12)
 #: The photometric jitter of the recipe since run 5's step 5200 (docs/training.md): more blur,
 #: noise and colour than the defaults, which the real LM-O crops answered at once. Since run 6
-#: it runs at the camera's resolution (--sensor-resolution).
+#: it runs at the camera's resolution (--sensor-resolution); since run 10 half the crops go
+#: through a JPEG round trip, and the renders carry highlights (SPECULAR, --specular).
 PHOTOMETRIC = (
     '{"brightness": 0.4, "contrast": 0.4, "saturation": 0.4, "hue": 0.05, "blur_prob": 0.8, '
-    '"blur_sigma": [0.4, 2.0], "noise_std": [0, 12]}'
+    '"blur_sigma": [0.4, 2.0], "noise_std": [0, 12], "jpeg_prob": 0.5, "jpeg_quality": [40, 95]}'
 )
+SPECULAR = "0,0.6"
 HOLD_OUT_EVERY = 8  # every eighth photograph (sorted by name) is held out for tests
 CPU_BATCH, CPU_LR = 16, 1e-3  # the CPU runs' batch and peak rate
 
@@ -80,6 +82,7 @@ def train_args(data: Path, run_dir: Path, a: argparse.Namespace, lr: float) -> l
         *("--distance", "500,1300", "--inplane", "45", "--backgrounds", str(data / "backgrounds")),
         *("--input-size", "128", "--batch-size", str(a.batch_size)),
         *("--decoder", '{"coords": true}', "--photometric", PHOTOMETRIC, "--sensor-resolution"),
+        *("--specular", SPECULAR),
         *("--pretrained", str(a.start), "--n", str(a.n), "--lr", f"{lr:g}"),
         *("--warmup", str(a.warmup), "--workers", str(a.workers), "--device", a.device),
         *("--seed", str(a.seed), "--log-every", "10", "--no-progress", "--out", str(run_dir)),
