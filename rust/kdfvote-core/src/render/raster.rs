@@ -1,6 +1,7 @@
 //! The rasterizer: per view, transform the instances' vertices and set up their triangles, bin
 //! them by bands of rows, then per band a z-buffer pass (nearest triangle per pixel, ties to the
-//! first drawn) and a shading pass (perspective-correct colours and normals, two-sided Lambert and an optional Blinn-Phong highlight).
+//! first drawn) and a shading pass (perspective-correct colours and normals, two-sided Lambert,
+//! an optional Blinn-Phong highlight).
 
 use crate::render::geometry::{cross, dot, inverse_k, rot, sub, vert};
 use crate::render::scene::{Mesh, RenderParams, View};
