@@ -174,7 +174,7 @@ def _threads(v: Any) -> int | None:
     return int(v)
 
 
-def _params(light, ambient, near, default_color, specular=0.0, shininess=32.0) -> dict:
+def _params(light, ambient, near, default_color, specular, shininess) -> dict:
     light = _f64(light, "light").reshape(-1)
     if light.shape != (3,):
         raise ValueError(f"light: expected a direction (3,), got shape {light.shape}")

@@ -247,14 +247,14 @@ fn render_band(
         // towards the camera: minus the ray through the pixel
         let ray = rot(kinv, [x, y, 1.0]);
         let mut cosl = if nn > 0.0 { dot(n, light) / nn } else { 0.0 };
-        if dot(n, ray) > 0.0 {
-            cosl = -cosl; // two-sided: use the side facing the camera
-        }
+        // two-sided: use the side facing the camera
+        let side = if dot(n, ray) > 0.0 { -1.0 } else { 1.0 };
+        cosl *= side;
         let shade = amb + (1.0 - amb) * cosl.max(0.0);
         // Blinn-Phong: a white highlight where the normal halves light and view; real plastic and
         // metal show one, and a network trained on Lambert alone has never seen it
         let mut highlight = 0.0;
-        if p.specular > 0.0 && cosl > 0.0 && nn > 0.0 {
+        if p.specular > 0.0 && cosl > 0.0 {
             let rn = dot(ray, ray).sqrt();
             let h = [
                 light[0] - ray[0] / rn,
@@ -263,7 +263,6 @@ fn render_band(
             ];
             let hn = dot(h, h).sqrt();
             if hn > 0.0 {
-                let side = if dot(n, ray) > 0.0 { -1.0 } else { 1.0 };
                 let cosh = side * dot(n, h) / (nn * hn);
                 if cosh > 0.0 {
                     highlight = p.specular * cosh.powf(p.shininess);

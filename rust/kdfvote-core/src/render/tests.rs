@@ -320,7 +320,7 @@ fn the_highlight_peaks_where_the_normal_halves_light_and_view() {
         };
         render(&m, &views, &p).unwrap().rgb
     };
-    let matte = frame(0.0, 32.0);
+    let matte = frame(0.0, 4.0); // no highlight, whatever the exponent
     let lambert = RenderParams {
         specular: 0.0,
         ..params()
