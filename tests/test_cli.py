@@ -110,14 +110,19 @@ def test_predict_writes_poses(lmo_checkpoint, tmp_path, monkeypatch):
     monkeypatch.setattr(PoseEstimator, "predict", gt_fields)
     out = tmp_path / "pred"
     k = "572.4114,573.57043,325.2611,242.04899"
-    assert main(["predict", str(lmo_checkpoint), str(img), "--K", k, "--out", str(out)]) == 0
+    # the untrained network would find nothing by itself: the annotated box, as a detector's
+    info = json.loads((root / "test" / "000002" / "scene_gt_info.json").read_text())
+    box = info[str(int(img.stem))][gt[str(int(img.stem))].index(inst)]["bbox_visib"]
+    roi = ",".join(str(v) for v in box)
+    argv = ["predict", str(lmo_checkpoint), str(img), "--K", k, "--roi", roi, "--out", str(out)]
+    assert main(argv) == 0
     poses = json.loads((out / "poses.json").read_text())
     assert set(poses) == {str(img)}
     entry = poses[str(img)]
     assert "error" not in entry and entry["solver"] == "pnp"
     np.testing.assert_allclose(entry["R"], R_gt, atol=1e-3)
     np.testing.assert_allclose(entry["t"], t_gt, atol=0.5)  # mm
-    assert entry["roi"] is None and entry["time"] > 0 and 0 < entry["confidence"] <= 1
+    assert entry["roi"] == box and entry["time"] > 0 and 0 < entry["confidence"] <= 1
     assert cv2.imread(str(out / f"{img.stem}_pose.png")) is not None
 
 

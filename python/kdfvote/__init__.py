@@ -42,6 +42,7 @@ _SUBMODULES = (
     "keypoints",
     "geometry",
     "data",
+    "locate",
     "pipeline",
     "training",
     "evaluation",

@@ -336,6 +336,18 @@ class OnnxKDFNet:
         outs = self.session.run(None, {"image": np.ascontiguousarray(x, dtype=np.float32)})
         return dict(zip(self.output_names, outs, strict=True))
 
+    def predict_classes(self, images: Any, *, bf16: bool | None = None) -> np.ndarray:
+        """As :meth:`kdfvote.model.KDFNet.predict_classes` (``bf16`` ignored)."""
+        del bf16
+        (mask,) = self.session.run(["mask"], {"image": _to_nchw(images)})
+        z = mask.astype(np.float64)
+        if self.num_objects > 1:
+            z = np.exp(z - z.max(axis=1, keepdims=True))
+            return (z / z.sum(axis=1, keepdims=True)).astype(np.float32)
+        with np.errstate(over="ignore"):  # exp(-logit) = inf far outside: probability 0
+            q = 1.0 / (1.0 + np.exp(-z))
+        return np.concatenate([1.0 - q, q], axis=1).astype(np.float32)
+
     def predict_fields(
         self,
         images: Any,

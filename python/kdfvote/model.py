@@ -55,6 +55,7 @@ from ._images import images_nchw
 from .prediction import Prediction  # torch-free, shared with the ONNX runtime
 
 if TYPE_CHECKING:
+    import numpy as np
     from torchvision.models import ResNet
 
 __all__ = [
@@ -354,6 +355,31 @@ class KDFNet(nn.Module):
         if as_numpy:
             return Prediction(dist.cpu().numpy(), mask.cpu().numpy(), t.cpu().numpy())
         return Prediction(dist, mask, t)
+
+    @torch.no_grad()
+    def predict_classes(self, images: Any, *, bf16: bool | None = None) -> np.ndarray:
+        """The segmentation's class probabilities: (N, 1 + O, H, W) float32 NumPy, channel 0 the
+        background and ``1 + i`` the object ``obj_ids[i]`` (a single-object network: background
+        and object). ``images`` and ``bf16`` as in :meth:`predict_fields`; what
+        :func:`kdfvote.locate.find_objects` scans a frame with."""
+        device = next(self.parameters()).device
+        x = _images_to_tensor(images).to(device).contiguous(memory_format=torch.channels_last)
+        use_bf16 = device.type == "cpu" and (cpu_bf16() if bf16 is None else bool(bf16))
+        was_training = self.training
+        self.eval()
+        try:
+            with torch.autocast("cpu", dtype=torch.bfloat16, enabled=use_bf16):
+                objects = torch.zeros((x.shape[0],), dtype=torch.long)  # the fields are unused
+                out = self(x, objects if self.num_objects > 1 else None)
+        finally:
+            self.train(was_training)
+        z = out["mask"].float()
+        if self.num_objects > 1:
+            p = torch.softmax(z, dim=1)
+        else:
+            q = torch.sigmoid(z)
+            p = torch.cat([1.0 - q, q], dim=1)
+        return p.cpu().numpy()
 
     def object_index(self, obj_id: int | None) -> int:
         """The index in :attr:`obj_ids` of ``obj_id`` (:func:`kdfvote.prediction.object_index`)."""

@@ -459,7 +459,8 @@ class PoseEstimator:
       :func:`kdfvote.voting.direction.direction_vote`;
     - the voters are the pixels of the *predicted* mask (as the paper does);
     - a network trained on object crops (``crop="object"``) sees the image cropped around ``roi``
-      and resized to its input size; one trained on native-scale windows (``crop="window"``)
+      (without one, around the box :meth:`find` scans the image for) and resized to its input
+      size; one trained on native-scale windows (``crop="window"``)
       sees the whole image (or a window around ``roi``) at the training camera's pixel scale
       (``rescale``);
     - a distance network's winners are refined on log-distance residuals (``refine="log"`` in
@@ -599,6 +600,8 @@ class PoseEstimator:
         self._trained_on = _training_view(meta)
         self._depths = _training_depths(meta)
         self._warned: set[tuple] = set()
+        self._object_sizes = _object_sizes(meta)
+        self._scans = _Scans()  # shared with for_object's estimators: one scan per frame
 
     def _limit(self, max_distance: Any, meta: dict[str, Any]) -> float | None:
         """The distance vote's limit: given, else tuned (``meta["vote"]``), else trained."""
@@ -711,18 +714,62 @@ class PoseEstimator:
                 stacklevel=4,
             )
 
+    # ------------------------------------------------------------------- finding the object
+    def find_all(self, image: np.ndarray, K: np.ndarray) -> dict[int, Any]:
+        """Every object of this estimator's network found in the whole ``image`` (H, W, 3
+        uint8 RGB) seen with ``K``, by scanning it with windows of the sides the training
+        showed the objects at (:func:`kdfvote.locate.find_objects`): ``{obj_id:
+        kdfvote.locate.Found}``. A network trained on object crops only. The last few frames'
+        scans are kept, shared with :meth:`for_object`'s estimators, so posing each object of
+        a frame scans it once."""
+        from ._checks import check_intrinsics
+        from .locate import find_objects, window_sides
+
+        if self.input_size is None:
+            raise ValueError(
+                "image: finding objects needs a network trained on object crops; this one sees "
+                "whole images (crop='window')"
+            )
+        img = np.asarray(image)
+        if img.ndim != 3 or img.shape[2] != 3 or img.dtype != np.uint8:
+            raise ValueError(f"image: expected (H, W, 3) uint8 RGB, got {img.dtype} {img.shape}")
+        K = check_intrinsics(K, "K")
+        key = self._scans.key(img, K)
+        hit = self._scans.get(key)
+        if hit is not None:
+            return hit
+        focal = float(np.sqrt(abs(K[0, 0] * K[1, 1])))
+        sides = window_sides((img.shape[1], img.shape[0]), focal, self._object_sizes, self._depths)
+        found = find_objects(self.network, img, sides, self.input_size, bf16=self.bf16)
+        self._scans.put(key, found)
+        return found
+
+    def find(self, image: np.ndarray, K: np.ndarray) -> Any:
+        """This estimator's object found in the whole ``image`` (:meth:`find_all`): a
+        :class:`kdfvote.locate.Found` (``.box`` is an ``roi``), or None where it is not seen."""
+        ids = list(getattr(self.model, "obj_ids", None) or [0])
+        return self.find_all(image, K).get(ids[self._object])
+
     def _prepare(self, image: np.ndarray, K: np.ndarray, roi) -> dict[str, Any]:
         from ._checks import check_intrinsics
 
         item: dict[str, Any] = {"image": np.asarray(image), "K": check_intrinsics(K, "K")}
         if item["image"].ndim != 3 or item["image"].shape[2] != 3:
             raise ValueError(f"image: expected (H, W, 3) RGB, got shape {item['image'].shape}")
-        self._check_view(item["image"], item["K"], roi)
         h, w = item["image"].shape[:2]
         from .data.augment import crop_around, warp_item
 
         if self.input_size is not None:
-            item["bbox"] = roi if roi is not None else (0, 0, w - 1, h - 1)
+            if roi is None:  # a crop network sees a crop: find the object's box first
+                found = self.find(item["image"], item["K"])
+                if found is None:
+                    raise ValueError(
+                        "image: the network found no object in the whole image (scanned with "
+                        "kdfvote.locate.find_objects); give its box as roi=(x, y, w, h)"
+                    )
+                roi = found.box
+            self._check_view(item["image"], item["K"], roi)
+            item["bbox"] = roi
             return crop_around(
                 item,
                 (self.input_size[1], self.input_size[0]),
@@ -730,6 +777,7 @@ class PoseEstimator:
                 scale_range=(1.3, 1.3),
                 jitter=0.0,
             )
+        self._check_view(item["image"], item["K"], roi)
         s = self._scale_to_training(item["K"])
         if roi is not None:  # native scale: a window around the box, 30 % larger, mult. of 32
             x, y, bw, bh = (float(v) for v in np.ravel(roi)[:4])
@@ -845,7 +893,12 @@ class PoseEstimator:
         Args:
             roi: (x, y, w, h) box around the object (a detection); see the class docstring for
                 what the network sees. Keypoints are voted in that view and returned in the
-                original image's pixels; the pose uses the view's intrinsics.
+                original image's pixels; the pose uses the view's intrinsics. None: a network
+                trained on object crops finds the box itself (:meth:`find`).
+
+        Raises:
+            ValueError: bad input; no object pixel; a crop network that finds no object (give
+                ``roi``); a fit that puts keypoints behind the camera.
         """
         pred, item = self.predict(image, K, roi=roi)
         return self.pose_from_prediction(pred, 0, item)
@@ -894,7 +947,8 @@ class PoseEstimator:
 
         Args:
             images, Ks: sequences of (H, W, 3) uint8 RGB images and their (3, 3) intrinsics.
-            rois: a sequence of (x, y, w, h) boxes or None (whole image), or None for all.
+            rois: a sequence of (x, y, w, h) boxes or None (no box: see :meth:`estimate`), or None
+                for all.
             max_batch: crops per network call at most.
 
         Returns:
@@ -909,11 +963,17 @@ class PoseEstimator:
                 f"and {None if rois is None else len(rois)}"
             )
         rois = [None] * n if rois is None else list(rois)
-        items = [self._prepare(im, K, roi) for im, K, roi in zip(images, Ks, rois, strict=True)]
+        items: list = [None] * n
         results: list = [None] * n
+        for i, (im, K, roi) in enumerate(zip(images, Ks, rois, strict=True)):
+            try:
+                items[i] = self._prepare(im, K, roi)
+            except ValueError as e:  # bad input, or no object found: this entry's failure
+                results[i] = e
         by_shape: dict[tuple, list[int]] = {}
         for i, it in enumerate(items):
-            by_shape.setdefault(it["image"].shape, []).append(i)
+            if it is not None:
+                by_shape.setdefault(it["image"].shape, []).append(i)
         step = max(1, int(max_batch))
         for idx in by_shape.values():
             for b in range(0, len(idx), step):
@@ -927,6 +987,45 @@ class PoseEstimator:
                     except ValueError as e:
                         results[i] = e
         return results
+
+
+class _Scans:
+    """The last few frames' :meth:`PoseEstimator.find_all` results, by the frame's bytes and K."""
+
+    def __init__(self, size: int = 64) -> None:
+        self.size = size
+        self._items: dict[bytes, dict[int, Any]] = {}
+
+    @staticmethod
+    def key(image: np.ndarray, K: np.ndarray) -> bytes:
+        import hashlib
+
+        h = hashlib.blake2b(digest_size=16)
+        h.update(repr(image.shape).encode())
+        h.update(np.ascontiguousarray(image).data)
+        h.update(np.ascontiguousarray(K, dtype=np.float64).data)
+        return h.digest()
+
+    def get(self, key: bytes) -> dict[int, Any] | None:
+        return self._items.get(key)
+
+    def put(self, key: bytes, found: dict[int, Any]) -> None:
+        self._items[key] = found
+        while len(self._items) > self.size:
+            del self._items[next(iter(self._items))]  # the oldest
+
+
+def _object_sizes(meta: dict[str, Any]) -> list[float] | None:
+    """Each object's size (model units): the largest distance between its keypoints (the
+    farthest-point keypoints span the surface), for the scan's window sides."""
+    kps = (meta.get("object") or {}).get("keypoints_3d")
+    if kps is None:
+        return None
+    a = np.asarray(kps, dtype=np.float64)
+    a = a[None] if a.ndim == 2 else a
+    if a.ndim != 3 or a.shape[-1] != 3:
+        return None
+    return [float(np.linalg.norm(k[:, None] - k[None], axis=-1).max()) for k in a]
 
 
 def _check_mask_threshold(value: Any) -> float:

@@ -65,8 +65,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--boxes",
         choices=["gt", "none"],
         default="gt",
-        help="--fields model: the annotation's boxes (oracle) or the whole image; "
-        "--detections overrides",
+        help="--fields model: the annotation's boxes (oracle), or none: a crop network finds "
+        "each object by scanning the whole image; --detections overrides",
     )
     p.add_argument(
         "--detections",
@@ -247,7 +247,7 @@ def _labels(args: argparse.Namespace, boxes: str, records: list) -> tuple[str, s
     """The report's title and the boxes' label."""
     box_label = {
         "gt": _oracle_label(records) if boxes == "gt" else "",
-        "none": "no boxes (whole image)",
+        "none": "no boxes (the network's own scan of the whole image)",
         "detections": f"detections {Path(args.detections).name}" if args.detections else "",
     }[boxes]
     if args.fields != "model":

@@ -74,7 +74,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--roi",
         default=None,
-        help="x,y,w,h: the object's box in every image (default: the whole image)",
+        help="x,y,w,h: the object's box in every image (default: a crop network finds it by "
+        "scanning the image; a window network sees the whole image)",
     )
     p.add_argument(
         "--detections",

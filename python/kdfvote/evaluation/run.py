@@ -21,8 +21,10 @@ fields and replaces a fraction ``noise_outliers`` of their values by uniform val
 
 Boxes (``--boxes`` / ``--detections``, for ``--fields model``): ``gt`` is the annotation's
 ``bbox_visib`` (else ``bbox_obj``), an oracle; ``--detections FILE`` reads the BOP default
-detections (best-scoring per image and object, or all with ``--all-detections``); ``none`` runs the
-network on the whole image.
+detections (best-scoring per image and object, or all with ``--all-detections``); with ``none`` a
+network trained on object crops finds each object by scanning the whole image
+(:meth:`kdfvote.pipeline.PoseEstimator.find`, one scan per frame for all its objects), one
+trained on whole images sees the whole image.
 
 Scale: frames load in DataLoader workers (``--workers``), the network runs on batches of crops
 (``PoseEstimator.estimate_many``), masks are rendered only for ``--fields gt|noisy``, and under
@@ -279,7 +281,7 @@ class _Job:
 
     run: _FrameRun
     obj_id: int
-    roi: Any  # (x, y, w, h) or None: the whole image
+    roi: Any  # (x, y, w, h) or None: no box (PoseEstimator finds it)
     inst: dict[str, Any] | None  # the GT instance it is for (GT boxes, GT fields)
     det: dict[str, Any] | None  # the detection it came from
 
@@ -463,7 +465,7 @@ def evaluate(
         progress: a tqdm bar (rank 0 only).
         fields: "model", "gt" or "noisy" (see the module docstring).
         boxes: ``fields="model"``: "gt" (the annotation's ``bbox_visib``, else ``bbox``),
-            "detections" (from ``detections``) or "none" (the whole image).
+            "detections" (from ``detections``) or "none" (no box: see the module docstring).
         detections: from :func:`kdfvote.evaluation.bop_files.load_detections`, for
             ``boxes="detections"``.
         keypoints_3d: obj_id -> (K, 3) model keypoints for ``fields="gt"|"noisy"`` (default:
