@@ -723,7 +723,7 @@ class PoseEstimator:
         scans are kept, shared with :meth:`for_object`'s estimators, so posing each object of
         a frame scans it once."""
         from ._checks import check_intrinsics
-        from .locate import find_objects, window_sides
+        from .locate import find_objects
 
         if self.input_size is None:
             raise ValueError(
@@ -738,11 +738,21 @@ class PoseEstimator:
         hit = self._scans.get(key)
         if hit is not None:
             return hit
-        focal = float(np.sqrt(abs(K[0, 0] * K[1, 1])))
-        sides = window_sides((img.shape[1], img.shape[0]), focal, self._object_sizes, self._depths)
+        sides = self.window_sides((img.shape[1], img.shape[0]), K)
         found = find_objects(self.network, img, sides, self.input_size, bf16=self.bf16)
         self._scans.put(key, found)
         return found
+
+    def window_sides(self, image_size: tuple[int, int], K: np.ndarray) -> list[float]:
+        """The window sides (px) :meth:`find_all` scans a ``(W, H)`` frame seen with ``K``
+        with: :func:`kdfvote.locate.window_sides` for the network's objects (their keypoints'
+        extent) at its training distances, where the metadata gives them."""
+        from ._checks import check_intrinsics
+        from .locate import window_sides
+
+        K = check_intrinsics(K, "K")
+        focal = float(np.sqrt(abs(K[0, 0] * K[1, 1])))
+        return window_sides(image_size, focal, self._object_sizes, self._depths)
 
     def find(self, image: np.ndarray, K: np.ndarray) -> Any:
         """This estimator's object found in the whole ``image`` (:meth:`find_all`): a
