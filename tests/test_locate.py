@@ -236,6 +236,8 @@ class TestShippedModel:
             lmo.find_all(np.zeros((48, 64, 3), np.float32), LMO_K)
         with pytest.raises(ValueError, match="K"):
             lmo.find_all(np.zeros((48, 64, 3), np.uint8), np.eye(2))
+        with pytest.raises(ValueError, match="uint8"):  # bad input raises, even in a batch
+            lmo.estimate_many([np.zeros((48, 64, 3), np.float32)], [LMO_K])
 
     def test_a_window_network_does_not_scan(self):
         from kdfvote import PoseEstimator

@@ -407,6 +407,12 @@ def _training_depths(meta: dict[str, Any]) -> tuple[float, float] | None:
     return None
 
 
+#: Why a network trained on object crops gives no pose without a box: its scan found nothing.
+NOT_FOUND = (
+    "image: the network found no object in the whole image (scanned with "
+    "kdfvote.locate.find_objects); give its box as roi=(x, y, w, h)"
+)
+
 #: How far (as a factor) a pose's depth may be from the training depths before it warns: the
 #: object then appears at a scale the network never saw, as with a focal length 1.5x off.
 DEPTH_FACTOR = 1.5
@@ -773,10 +779,7 @@ class PoseEstimator:
             if roi is None:  # a crop network sees a crop: find the object's box first
                 found = self.find(item["image"], item["K"])
                 if found is None:
-                    raise ValueError(
-                        "image: the network found no object in the whole image (scanned with "
-                        "kdfvote.locate.find_objects); give its box as roi=(x, y, w, h)"
-                    )
+                    raise ValueError(NOT_FOUND)
                 roi = found.box
             self._check_view(item["image"], item["K"], roi)
             item["bbox"] = roi
@@ -963,8 +966,8 @@ class PoseEstimator:
 
         Returns:
             One entry per input: a :class:`Pose`, or the ``ValueError`` that :meth:`estimate`
-            would have raised (no object pixel, too few keypoints): a failure is an entry, not a
-            lost batch.
+            would have raised (no object pixel, too few keypoints, no object found without a
+            box): a failure is an entry, not a lost batch. Bad input raises.
         """
         n = len(images)
         if len(Ks) != n or (rois is not None and len(rois) != n):
@@ -976,10 +979,13 @@ class PoseEstimator:
         items: list = [None] * n
         results: list = [None] * n
         for i, (im, K, roi) in enumerate(zip(images, Ks, rois, strict=True)):
-            try:
-                items[i] = self._prepare(im, K, roi)
-            except ValueError as e:  # bad input, or no object found: this entry's failure
-                results[i] = e
+            if roi is None and self.input_size is not None:
+                found = self.find(im, K)
+                if found is None:  # nothing found is this entry's failure, not the batch's
+                    results[i] = ValueError(NOT_FOUND)
+                    continue
+                roi = found.box
+            items[i] = self._prepare(im, K, roi)
         by_shape: dict[tuple, list[int]] = {}
         for i, it in enumerate(items):
             if it is not None:
