@@ -154,6 +154,27 @@ def _lmo_image(root, k=0):
     return sorted((root / "test" / "000002" / "rgb").glob("*.png"))[k]
 
 
+def test_predict_shipped_lmo_finds_the_object(tmp_path, capsys):
+    """The shipped eight-object model: --obj-id says which object to pose; without a box it
+    scans the image, and poses.json says which box it found."""
+    root = require_data("lmo")
+    img = _lmo_image(root)  # frame 3: the duck (obj 9) in plain view
+    k = "572.4114,573.57043,325.2611,242.04899"
+    out = tmp_path / "pred"
+    assert main(["predict", "lmo", str(img), "--K", k, "--out", str(out)]) == 2
+    assert "--obj-id" in capsys.readouterr().err and not out.exists()
+    assert main(["predict", "lmo", str(img), "--K", k, "--obj-id", "9", "--out", str(out)]) == 0
+    entry = json.loads((out / "poses.json").read_text())[str(img)]
+    gt = json.loads((root / "test" / "000002" / "scene_gt.json").read_text())[str(int(img.stem))]
+    info = json.loads((root / "test" / "000002" / "scene_gt_info.json").read_text())
+    box = info[str(int(img.stem))][[g["obj_id"] for g in gt].index(9)]["bbox_visib"]
+    (x, y, w, h), (bx, by, bw, bh) = entry["found"]["box"], box
+    ix = max(0.0, min(x + w, bx + bw) - max(x, bx))
+    iy = max(0.0, min(y + h, by + bh) - max(y, by))
+    assert ix * iy / (w * h + bw * bh - ix * iy) > 0.5
+    assert entry["roi"] is None and 0.5 < entry["found"]["score"] <= 1
+
+
 def test_predict_roi_and_csv(lmo_checkpoint, tmp_path, capsys):
     from kdfvote.evaluation.bop_files import check_bop_csv, read_bop_csv
 

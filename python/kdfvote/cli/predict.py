@@ -93,7 +93,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--obj-id",
         type=int,
         default=None,
-        help="BOP object id of the checkpoint (default: from its object name)",
+        help="BOP object id of the checkpoint (default: from its object name); for a model of "
+        "several objects (lmo) the one to pose",
     )
     p.add_argument("--scene-id", type=int, default=0, help="scene_id for non-BOP image paths")
     p.add_argument("--csv", default=None, help="also write the poses as a BOP results CSV")
@@ -253,11 +254,19 @@ def _check_extras(model: str) -> None:
 def _estimator(args: argparse.Namespace):
     """The estimator for MODEL: a file (checkpoint or .onnx), else a shipped model's name."""
     from ..pipeline import PoseEstimator
-    from ..weights import shipped_name
+    from ..weights import PRETRAINED_OBJECTS, shipped_name
 
     name = shipped_name(args.checkpoint)
     if name is not None:
-        return PoseEstimator.pretrained(name)
+        several = PRETRAINED_OBJECTS.get(name)
+        if several is None:
+            return PoseEstimator.pretrained(name)
+        if args.obj_id not in several:  # one network, several objects: which one to pose
+            raise UsageError(
+                f"--obj-id: the {name!r} model poses the objects {list(several)}; say which, "
+                f"got {args.obj_id}"
+            )
+        return PoseEstimator.pretrained(name, obj_id=args.obj_id)
     return PoseEstimator.from_checkpoint(str(args.checkpoint), device=args.device)
 
 
@@ -359,6 +368,9 @@ def _run_images(args, est, K, roi, obj_id, dets, draw: _Drawing, out: Path) -> i
         frame_time = time.perf_counter() - t0 + max(b[2] for b in boxes)
         ids = (scene_id, im_id, obj_id)
         entries = _entries(path, boxes, poses, frame_time, ids, rows, tqdm.write)
+        if boxes[0][0] is None and getattr(est, "input_size", None) and hasattr(est, "find"):
+            found = est.find(rgb, K)  # the box its scan found (kept: no second scan)
+            entries[0]["found"] = found and {"box": list(found.box), "score": found.score}
         if all(isinstance(p, Exception) for p in poses):
             failed += 1
         results[path] = entries if args.all_detections else entries[0]
