@@ -329,17 +329,7 @@ class KDFNet(nn.Module):
         r = self.r if r is None else float(r)
         o = self.object_index(obj_id)
         as_numpy = not isinstance(images, torch.Tensor)
-        device = next(self.parameters()).device
-        x = _images_to_tensor(images).to(device).contiguous(memory_format=torch.channels_last)
-        use_bf16 = device.type == "cpu" and (cpu_bf16() if bf16 is None else bool(bf16))
-        was_training = self.training
-        self.eval()
-        try:
-            with torch.autocast("cpu", dtype=torch.bfloat16, enabled=use_bf16):
-                objects = torch.full((x.shape[0],), o, dtype=torch.long)
-                out = self(x, objects if self.num_objects > 1 else None)
-        finally:
-            self.train(was_training)
+        out = self._eval_forward(images, o, bf16)
         if self.num_objects > 1:
             mask = torch.softmax(out["mask"].float(), dim=1)[:, o + 1]
         else:
@@ -356,12 +346,9 @@ class KDFNet(nn.Module):
             return Prediction(dist.cpu().numpy(), mask.cpu().numpy(), t.cpu().numpy())
         return Prediction(dist, mask, t)
 
-    @torch.no_grad()
-    def predict_classes(self, images: Any, *, bf16: bool | None = None) -> np.ndarray:
-        """The segmentation's class probabilities: (N, 1 + O, H, W) float32 NumPy, channel 0 the
-        background and ``1 + i`` the object ``obj_ids[i]`` (a single-object network: background
-        and object). ``images`` and ``bf16`` as in :meth:`predict_fields`; what
-        :func:`kdfvote.locate.find_objects` scans a frame with."""
+    def _eval_forward(self, images: Any, o: int, bf16: bool | None) -> dict[str, torch.Tensor]:
+        """The raw outputs in eval mode (the mode restored after), object ``o``'s fields; bf16
+        autocast on the CPU as :meth:`predict_fields` says."""
         device = next(self.parameters()).device
         x = _images_to_tensor(images).to(device).contiguous(memory_format=torch.channels_last)
         use_bf16 = device.type == "cpu" and (cpu_bf16() if bf16 is None else bool(bf16))
@@ -369,10 +356,18 @@ class KDFNet(nn.Module):
         self.eval()
         try:
             with torch.autocast("cpu", dtype=torch.bfloat16, enabled=use_bf16):
-                objects = torch.zeros((x.shape[0],), dtype=torch.long)  # the fields are unused
-                out = self(x, objects if self.num_objects > 1 else None)
+                objects = torch.full((x.shape[0],), o, dtype=torch.long)
+                return self(x, objects if self.num_objects > 1 else None)
         finally:
             self.train(was_training)
+
+    @torch.no_grad()
+    def predict_classes(self, images: Any, *, bf16: bool | None = None) -> np.ndarray:
+        """The segmentation's class probabilities: (N, 1 + O, H, W) float32 NumPy, channel 0 the
+        background and ``1 + i`` the object ``obj_ids[i]`` (a single-object network: background
+        and object). ``images`` and ``bf16`` as in :meth:`predict_fields`; what
+        :func:`kdfvote.locate.find_objects` scans a frame with."""
+        out = self._eval_forward(images, 0, bf16)  # any object: the fields are unused
         z = out["mask"].float()
         if self.num_objects > 1:
             p = torch.softmax(z, dim=1)
