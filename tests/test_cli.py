@@ -154,6 +154,13 @@ def _lmo_image(root, k=0):
     return sorted((root / "test" / "000002" / "rgb").glob("*.png"))[k]
 
 
+def _lmo_box(root, img, obj_id: int) -> list[float]:
+    """The ``bbox_visib`` of ``obj_id`` in an LM-O frame of scene 2."""
+    gt = json.loads((root / "test" / "000002" / "scene_gt.json").read_text())[str(int(img.stem))]
+    info = json.loads((root / "test" / "000002" / "scene_gt_info.json").read_text())
+    return info[str(int(img.stem))][[g["obj_id"] for g in gt].index(obj_id)]["bbox_visib"]
+
+
 def test_predict_shipped_lmo_finds_the_object(tmp_path, capsys):
     """The shipped eight-object model: --obj-id says which object to pose; without a box it
     scans the image, and poses.json says which box it found."""
@@ -165,14 +172,37 @@ def test_predict_shipped_lmo_finds_the_object(tmp_path, capsys):
     assert "--obj-id" in capsys.readouterr().err and not out.exists()
     assert main(["predict", "lmo", str(img), "--K", k, "--obj-id", "9", "--out", str(out)]) == 0
     entry = json.loads((out / "poses.json").read_text())[str(img)]
-    gt = json.loads((root / "test" / "000002" / "scene_gt.json").read_text())[str(int(img.stem))]
-    info = json.loads((root / "test" / "000002" / "scene_gt_info.json").read_text())
-    box = info[str(int(img.stem))][[g["obj_id"] for g in gt].index(9)]["bbox_visib"]
-    (x, y, w, h), (bx, by, bw, bh) = entry["found"]["box"], box
+    (x, y, w, h), (bx, by, bw, bh) = entry["found"]["box"], _lmo_box(root, img, 9)
     ix = max(0.0, min(x + w, bx + bw) - max(x, bx))
     iy = max(0.0, min(y + h, by + bh) - max(y, by))
     assert ix * iy / (w * h + bw * bh - ix * iy) > 0.5
     assert entry["roi"] is None and 0.5 < entry["found"]["score"] <= 1
+
+
+def test_predict_a_file_of_several_objects_needs_obj_id(tmp_path, capsys):
+    """A model file (not a shipped name) of several objects: --obj-id picks the one to pose, as
+    for the shipped name; without one, or with an id it does not pose, a usage error naming
+    --obj-id and its objects, and nothing written."""
+    import shutil
+
+    from kdfvote.weights import pretrained_path
+
+    root = require_data("lmo")
+    img = _lmo_image(root)
+    mine = tmp_path / "eight.onnx"  # a user's own eight-object export
+    shutil.copyfile(pretrained_path("lmo", "onnx"), mine)
+    k = "572.4114,573.57043,325.2611,242.04899"
+    out = tmp_path / "pred"
+    for extra in ([], ["--obj-id", "3"]):
+        assert main(["predict", str(mine), str(img), "--K", k, "--out", str(out), *extra]) == 2
+        err = capsys.readouterr().err
+        assert "--obj-id" in err and "[1, 5, 6, 8, 9, 10, 11, 12]" in err and not out.exists()
+    argv = ["predict", str(mine), str(img), "--K", k, "--out", str(out), "--obj-id", "9"]
+    box = _lmo_box(root, img, 9)
+    assert main([*argv, "--roi", ",".join(map(str, box))]) == 0
+    entry = json.loads((out / "poses.json").read_text())[str(img)]
+    assert entry["roi"] == [float(v) for v in box] and "found" not in entry
+    assert np.all(np.isfinite(entry["t"]))
 
 
 def test_predict_roi_and_csv(lmo_checkpoint, tmp_path, capsys):

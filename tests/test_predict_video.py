@@ -153,3 +153,35 @@ def test_an_image_unlike_the_training_views_is_one_warning_line(scenes, tmp_path
         assert any(ln.startswith("warning: pose: the object is at z") for ln in err.splitlines())
     else:
         assert status == 1 and "behind the camera" in entry["error"], entry
+
+
+def test_frames_without_a_box_say_what_the_scan_found(tmp_path):
+    """A crop network (the shipped eight-object model) on real frames with no --roi: each frame
+    is scanned, and its entry says which box was found, as ``predict IMAGE`` does."""
+    import shutil
+
+    from conftest import require_data
+
+    root = require_data("lmo") / "test" / "000002"
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    imgs = sorted((root / "rgb").glob("*.png"))[:2]
+    for img in imgs:
+        shutil.copyfile(img, frames / img.name)
+    k = "572.4114,573.57043,325.2611,242.04899"
+    out, poses = tmp_path / "drawn", tmp_path / "p.json"
+    argv = ["predict", "lmo", "--video", str(frames), "--K", k, "--obj-id", "9"]
+    main([*argv, "--out", str(out), "--poses", str(poses), "--no-progress"])
+    doc = json.loads(poses.read_text())
+    gt = json.loads((root / "scene_gt.json").read_text())
+    info = json.loads((root / "scene_gt_info.json").read_text())
+    assert len(doc["frames"]) == len(imgs)
+    for frame, img in zip(doc["frames"], imgs, strict=True):
+        assert frame["name"] == img.name and frame["found"] is not None, frame
+        i = [g["obj_id"] for g in gt[str(int(img.stem))]].index(9)
+        bx, by, bw, bh = info[str(int(img.stem))][i]["bbox_visib"]
+        x, y, w, h = frame["found"]["box"]
+        ix = max(0.0, min(x + w, bx + bw) - max(x, bx))
+        iy = max(0.0, min(y + h, by + bh) - max(y, by))
+        assert ix * iy / (w * h + bw * bh - ix * iy) > 0.5, (frame["found"], img.name)
+        assert 0.5 < frame["found"]["score"] <= 1

@@ -1,6 +1,6 @@
 """What ``kdfvote predict`` and its streaming runner (``predict_video``) share: the frame and
-video suffixes, one estimate per box, the BOP CSV rows, the warnings said once. A leaf of the CLI
-layer, so that ``predict`` -> ``predict_video`` -> this points one way."""
+video suffixes, one estimate per box, the box a scan found, the BOP CSV rows, the warnings said
+once. A leaf of the CLI layer, so that ``predict`` -> ``predict_video`` -> this points one way."""
 
 from __future__ import annotations
 
@@ -61,6 +61,19 @@ def estimate_boxes(est, rgb, K, boxes, said: Warnings) -> list:
         except (ValueError, RuntimeError) as e:  # no object, too few keypoints: go on
             poses.append(e)
     return poses
+
+
+def found_entry(est, rgb, K) -> dict[str, Any]:
+    """``{"found": {"box", "score"} | None}``: the box a crop network's scan found for a frame
+    posed without a box (:meth:`kdfvote.pipeline.PoseEstimator.find`: its scan is cached, so
+    this is not a second one); ``{}`` for a network that sees the whole image."""
+    if not (getattr(est, "input_size", None) and hasattr(est, "find")):
+        return {}
+    try:
+        found = est.find(rgb, K)
+    except ValueError:  # the frame was refused by the estimate too: its error says why
+        return {"found": None}
+    return {"found": found and {"box": [float(v) for v in found.box], "score": found.score}}
 
 
 def write_csv(path: str | None, rows: list[dict[str, Any]]) -> None:

@@ -36,6 +36,7 @@ from ._poses import (
     Warnings,
     csv_row,
     estimate_boxes,
+    found_entry,
     frames_in,
     write_csv,
 )
@@ -94,7 +95,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         type=int,
         default=None,
         help="BOP object id of the checkpoint (default: from its object name); for a model of "
-        "several objects (lmo) the one to pose",
+        "several objects (lmo, or a file of several) the one to pose",
     )
     p.add_argument("--scene-id", type=int, default=0, help="scene_id for non-BOP image paths")
     p.add_argument("--csv", default=None, help="also write the poses as a BOP results CSV")
@@ -267,7 +268,15 @@ def _estimator(args: argparse.Namespace):
                 f"got {args.obj_id}"
             )
         return PoseEstimator.pretrained(name, obj_id=args.obj_id)
-    return PoseEstimator.from_checkpoint(str(args.checkpoint), device=args.device)
+    try:  # a file of several objects poses the one --obj-id names; one of one poses any id
+        return PoseEstimator.from_checkpoint(
+            str(args.checkpoint), device=args.device, obj_id=args.obj_id
+        )
+    except ValueError as e:
+        if str(e).startswith("obj_id: "):  # kdfvote.prediction.object_index's refusal
+            said = str(e).removeprefix("obj_id: ")
+            raise UsageError(f"--obj-id: {args.checkpoint}: {said}") from None
+        raise
 
 
 def _detections(args: argparse.Namespace, obj_id: int | None):
@@ -368,9 +377,8 @@ def _run_images(args, est, K, roi, obj_id, dets, draw: _Drawing, out: Path) -> i
         frame_time = time.perf_counter() - t0 + max(b[2] for b in boxes)
         ids = (scene_id, im_id, obj_id)
         entries = _entries(path, boxes, poses, frame_time, ids, rows, tqdm.write)
-        if boxes[0][0] is None and getattr(est, "input_size", None) and hasattr(est, "find"):
-            found = est.find(rgb, K)  # the box its scan found (kept: no second scan)
-            entries[0]["found"] = found and {"box": list(found.box), "score": found.score}
+        if boxes[0][0] is None:
+            entries[0].update(found_entry(est, rgb, K))
         if all(isinstance(p, Exception) for p in poses):
             failed += 1
         results[path] = entries if args.all_detections else entries[0]

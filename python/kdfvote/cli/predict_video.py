@@ -4,7 +4,8 @@ Frames come from a video file or a folder of frames (sorted by name) through Ope
 from a camera (until ``--max-frames`` or Ctrl-C). Each frame goes image -> network -> vote ->
 pose; the frame with its pose drawn goes to ``--out`` (a video file written under a temporary
 name and renamed when complete, or a folder of PNGs), the poses to ``--poses`` (JSON:
-``{"source", "fps", "frames": [{"frame", "name", pose... | "error"}]}``) and ``--csv`` (BOP, with
+``{"source", "fps", "frames": [{"frame", "name", pose... | "error"}]}``; without ``--roi`` a
+crop network's frames also say which box its scan found, ``"found"``) and ``--csv`` (BOP, with
 ``im_id`` the frame's index). The frames per second (everything but reading and writing) are
 printed at the end; a tqdm bar shows the progress.
 """
@@ -141,10 +142,10 @@ def _show(cv2, pic: np.ndarray) -> bool:
         return True
 
 
-def _frame_entry(i: int, name: str, pose, dt: float) -> dict[str, Any]:
+def _frame_entry(i: int, name: str, pose, dt: float, found: dict[str, Any]) -> dict[str, Any]:
     if isinstance(pose, Exception):
-        return {"frame": i, "name": name, "error": f"{type(pose).__name__}: {pose}"}
-    return {"frame": i, "name": name, **pose.to_dict(), "time": dt}
+        return {"frame": i, "name": name, "error": f"{type(pose).__name__}: {pose}", **found}
+    return {"frame": i, "name": name, **pose.to_dict(), "time": dt, **found}
 
 
 def run_stream(args, est, K, roi, obj_id, draw, said) -> int:
@@ -153,7 +154,7 @@ def run_stream(args, est, K, roi, obj_id, draw, said) -> int:
     from tqdm.auto import tqdm
 
     from .._io import atomic_write
-    from ._poses import csv_row, estimate_boxes, write_csv
+    from ._poses import csv_row, estimate_boxes, found_entry, write_csv
 
     out, poses_path = _outputs(args)
     est.network  # noqa: B018 - build the runtime (an ONNX session, an export) before the clock
@@ -178,7 +179,8 @@ def run_stream(args, est, K, roi, obj_id, draw, said) -> int:
             pic = draw(rgb, K, [pose], text)
             busy += time.perf_counter() - t0
             writer.write(pic, name)
-            frames.append(_frame_entry(i, name, pose, dt))
+            found = found_entry(est, rgb, K) if roi is None else {}
+            frames.append(_frame_entry(i, name, pose, dt, found))
             if not isinstance(pose, Exception):
                 rows.append(csv_row((args.scene_id, i, obj_id), pose, dt))
             bar.update(1)
