@@ -95,6 +95,10 @@ class TestSettingsAreCheckedAtOnce:
             ({"solver": "dlt"}, ValueError, "solver"),
             ({"mask_threshold": 1.0}, ValueError, "mask_threshold"),
             ({"cos_threshold": 0.99}, ValueError, "cos_threshold"),  # a direction setting
+            ({"keypoint_scale": 0.0}, ValueError, "keypoint_scale"),
+            ({"keypoint_scale": float("nan")}, ValueError, "keypoint_scale"),
+            ({"keypoint_scale": "1.05"}, TypeError, "keypoint_scale"),
+            ({"keypoint_scale": True}, TypeError, "keypoint_scale"),
         ],
     )
     def test_bad_values_name_the_setting(self, item, kw, exc, name):
@@ -200,3 +204,42 @@ def test_no_object_is_an_error(item):
 def test_max_distance_is_checked(item):
     with pytest.raises(ValueError, match="max_distance"):
         PoseEstimator(_fake_network(item), max_distance=-3)
+
+
+def test_spread_keypoints_scales_the_constellation_about_its_centroid():
+    from kdfvote.pipeline import spread_keypoints
+    from kdfvote.voting import VoteResult
+
+    kp = np.array([[10.0, 10.0], [30.0, 10.0], [np.nan, np.nan], [20.0, 40.0]])
+    cov = np.tile(np.eye(2), (4, 1, 1))
+    res = VoteResult(kp, np.ones(4, np.int64), np.ones(4, np.int64), np.ones(4), cov)
+    assert spread_keypoints(res, 1.0) is res
+    out = spread_keypoints(res, 1.5)
+    centre = np.array([20.0, 20.0])  # of the three found
+    np.testing.assert_allclose(out.keypoints[[0, 1, 3]], centre + 1.5 * (kp[[0, 1, 3]] - centre))
+    assert np.isnan(out.keypoints[2]).all()
+    np.testing.assert_allclose(out.covariance, 2.25 * cov)
+    np.testing.assert_array_equal(out.scores, res.scores)
+    np.testing.assert_array_equal(res.keypoints[0], [10.0, 10.0])  # the input is left alone
+
+
+def test_keypoint_scale_moves_the_pose_as_a_larger_object_would(item):
+    """The voted keypoints spread by ``keypoint_scale`` before the pose: the object reads as
+    larger, so nearer. The default is what the weights store (``meta["vote"]``), else 1."""
+    net = _fake_network(item)
+    plain = PoseEstimator(net)
+    assert plain.keypoint_scale == 1.0
+    base = plain.estimate(item["image"], item["K"])
+    wide = PoseEstimator(net, keypoint_scale=1.1).estimate(item["image"], item["K"])
+    # nearer, by up to 1 / 1.1 (a stick seen at a slant may also turn to look longer)
+    assert 1 / 1.1 - 0.01 < wide.t[2] / base.t[2] < 0.99, (base.t, wide.t)
+    centre = np.nanmean(base.keypoints_2d, axis=0)
+    np.testing.assert_allclose(wide.keypoints_2d, centre + 1.1 * (base.keypoints_2d - centre))
+    net.checkpoint_meta["vote"] = {"keypoint_scale": 1.1}
+    stored = PoseEstimator(net)
+    assert stored.keypoint_scale == 1.1
+    np.testing.assert_allclose(stored.estimate(item["image"], item["K"]).t, wide.t)
+    assert PoseEstimator(net, keypoint_scale=1.0).keypoint_scale == 1.0  # the argument wins
+    net.checkpoint_meta["vote"] = {"keypoint_scale": -2}
+    with pytest.raises(ValueError, match=r"meta\['vote'\]\['keypoint_scale'\]"):
+        PoseEstimator(net)

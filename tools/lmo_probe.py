@@ -18,8 +18,11 @@ eggbox may read far off in a pose ADD-S accepts) and the IoU of the predicted ma
 visible one (``mask_visib`` for real crops). A crop where the network finds no object pixel, or
 the vote no keypoint, counts as missed (error infinite). The last column ("true mask") votes the
 same fields over the true visible mask instead of the predicted one: what the fields give with a
-perfect segmentation. Prints the medians, the share within 5 px and per object, and writes them
-as JSON. Nothing is trained here.
+perfect segmentation. "spread" is the voted constellation's size against the true one (the
+median over the crops of the least-squares slope of their offsets from their centroid; under 1
+the object reads smaller, so farther): its inverse on held-out renders is the shipped model's
+``keypoint_scale`` (``tools/ship_lmo.py --keypoint-scale``). Prints the medians, the share
+within 5 px and per object, and writes them as JSON. Nothing is trained here.
 """
 
 from __future__ import annotations
@@ -36,28 +39,49 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def load(model: str):
-    """{obj_id: PoseEstimator} for the shipped model or a checkpoint, and its training config."""
+def load(model):
+    """{obj_id: PoseEstimator} for the shipped model, a checkpoint or a loaded network, and its
+    training config."""
     from kdfvote.pipeline import PoseEstimator
     from kdfvote.weights import PRETRAINED_OBJECTS
 
     ids = list(PRETRAINED_OBJECTS["lmo"])
     if model == "lmo":
         base = PoseEstimator.pretrained("lmo", obj_id=ids[0])
-    else:
+    elif isinstance(model, str):
         base = PoseEstimator.from_checkpoint(model, obj_id=ids[0])
+    else:
+        base = PoseEstimator(model, obj_id=ids[0], runtime="torch")
     meta = base.model.checkpoint_meta if hasattr(base.model, "checkpoint_meta") else {}
     meta = meta or base.network.checkpoint_meta
     return {i: base.for_object(i) for i in ids}, dict(meta["config"])
 
 
-def keypoint_error(est, pred, mask: np.ndarray, true: np.ndarray) -> float:
-    """Median px distance of the keypoints voted over ``mask`` from ``true`` (inf: none found)."""
-    if not mask.any():
+def voted(est, pred, mask: np.ndarray) -> np.ndarray | None:
+    """The keypoints voted over ``mask``, as voted (no ``keypoint_scale``; None: no mask)."""
+    return np.asarray(est.vote(pred, mask).keypoints, np.float64) if mask.any() else None
+
+
+def keypoint_error(kp: np.ndarray | None, true: np.ndarray) -> float:
+    """Median px distance of voted keypoints from ``true`` (inf: none found)."""
+    if kp is None:
         return float("inf")
-    err = np.hypot(*(np.asarray(est.vote(pred, mask).keypoints, np.float64) - true).T)
+    err = np.hypot(*(kp - true).T)
     err = err[np.isfinite(err)]  # a keypoint with under 3 voters is NaN; PnP goes on without it
     return float(np.median(err)) if err.size else float("inf")
+
+
+def spread(kp: np.ndarray | None, true: np.ndarray) -> float:
+    """How large the voted constellation is against the true one: the least-squares slope of
+    the voted keypoints' offsets from their centroid on the true ones' (1: the same size; NaN:
+    under 3 found). :func:`kdfvote.pipeline.spread_keypoints` by its inverse undoes it."""
+    if kp is None:
+        return float("nan")
+    found = np.isfinite(kp).all(axis=1)
+    if found.sum() < 3:
+        return float("nan")
+    dp, dq = kp[found] - kp[found].mean(0), true[found] - true[found].mean(0)
+    return float((dp * dq).sum() / max((dq * dq).sum(), 1e-9))
 
 
 def crop_result(est, pred, crop_K, R, t, visible: np.ndarray) -> dict[str, float]:
@@ -68,10 +92,12 @@ def crop_result(est, pred, crop_K, R, t, visible: np.ndarray) -> dict[str, float
     mask = pred.mask[0] > est.mask_threshold
     inter, union = np.logical_and(mask, visible).sum(), np.logical_or(mask, visible).sum()
     true = project(est.keypoints_3d, crop_K, R, t)
+    kp = voted(est, pred, mask)
     return {
-        "error": keypoint_error(est, pred, mask, true),
-        "error_true_mask": keypoint_error(est, pred, visible, true),
+        "error": keypoint_error(kp, true),
+        "error_true_mask": keypoint_error(voted(est, pred, visible), true),
         "iou": float(inter / union) if union else 0.0,
+        "spread": spread(kp, true),
     }
 
 
@@ -127,6 +153,7 @@ def summary(rows: list[dict]) -> dict[str, Any]:
             "within_5px": float(100 * np.mean(e < 5)),
             "missed": int(np.sum(~np.isfinite(e))),
             "mask_iou": float(np.mean([r["iou"] for r in sel])),
+            "spread": float(np.nanmedian([r["spread"] for r in sel])),
         }
 
     ids = sorted({r["obj_id"] for r in rows})
@@ -139,8 +166,9 @@ def summary(rows: list[dict]) -> dict[str, Any]:
 def table(out: dict[str, Any]) -> str:
     """The summaries as a Markdown table, a row per crop set and per object."""
     lines = [
-        "| crops | n | median keypoint error | within 5 px | missed | mask IoU | true mask |",
-        "|:--|--:|--:|--:|--:|--:|--:|",
+        "| crops | n | median keypoint error | within 5 px | missed | mask IoU | true mask "
+        "| spread |",
+        "|:--|--:|--:|--:|--:|--:|--:|--:|",
     ]
     for name in ("synthetic", "real"):
         if name not in out:
@@ -149,7 +177,8 @@ def table(out: dict[str, Any]) -> str:
             label = name if key == "all" else f"  obj {key}"
             lines.append(
                 f"| {label} | {s['n']} | {s['median_px']:.1f} px | {s['within_5px']:.1f} % | "
-                f"{s['missed']} | {s['mask_iou']:.2f} | {s['median_px_true_mask']:.1f} px |"
+                f"{s['missed']} | {s['mask_iou']:.2f} | {s['median_px_true_mask']:.1f} px | "
+                f"{s['spread']:.3f} |"
             )
     return "\n".join(lines)
 

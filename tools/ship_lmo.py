@@ -9,7 +9,12 @@ of their meshes only) into the shipped ``pretrained/lmo.pt`` and ``lmo.onnx``.
 1. writes the weights (:func:`kdfvote.weights.save_weights`, float16; the network has no tensor
    large enough for int8) with the training facts in ``meta["trained"]`` (steps, images, wall time
    from the log, the data: meshes, photographs, pose ranges);
-2. exports the same numbers to ONNX (``tools/export_pretrained.py``), checked against torch.
+2. with ``--keypoint-scale HELD_OUT``: renders ``--scale-crops`` crops of the network's own
+   training recipe over the photographs in HELD_OUT (ones it did not train over), measures how
+   much smaller the voted keypoints spread than the true ones (``tools/lmo_probe.py``'s
+   "spread") and stores its inverse as ``meta["vote"]["keypoint_scale"]``, which
+   :class:`kdfvote.pipeline.PoseEstimator` applies before the pose (no LM-O frame is read);
+3. exports the same numbers to ONNX (``tools/export_pretrained.py``), checked against torch.
 
 No LM-O frame is read here: the vote keeps the limit the network was trained with. The shipped
 model is measured on the frames by ``kdfvote eval --pretrained lmo`` (docs/evaluation.md).
@@ -82,6 +87,19 @@ def training_facts(meta: dict, logs: list[Path] | None, earlier: dict | None = N
     }
 
 
+def keypoint_scale(model, root: Path, backgrounds: Path, n: int) -> float:
+    """The inverse of the voted keypoints' median spread (``tools/lmo_probe.py``) on ``n``
+    renders of ``model``'s training recipe over ``backgrounds``."""
+    import numpy as np
+
+    sys.path.insert(0, str(ROOT / "tools"))
+    from lmo_probe import load, synthetic
+
+    estimators, config = load(model)
+    rows = synthetic(estimators, config, root, backgrounds, n)
+    return round(1.0 / float(np.nanmedian([r["spread"] for r in rows])), 4)
+
+
 def portable(config: dict) -> dict:
     """The run's config with each absolute path cut to its last two parts
     (``/work/runs/lmo4`` -> ``runs/lmo4``): the shipped file records what trained it, not the
@@ -112,7 +130,22 @@ def main(argv=None) -> int:
         "first; read before --out is replaced, so run once per new run)",
     )
     p.add_argument("--out", type=Path, default=ROOT / "python/kdfvote/pretrained/lmo.pt")
+    p.add_argument(
+        "--keypoint-scale",
+        type=Path,
+        default=None,
+        metavar="HELD_OUT",
+        help="measure the keypoint_scale on renders over these photographs (held out from "
+        "training) and store it with the weights",
+    )
+    p.add_argument("--scale-crops", type=int, default=160, help="renders for --keypoint-scale")
+    p.add_argument("--root", type=Path, default=ROOT.parent / "shared/data/lmo",
+                   help="the folder of models/ for --keypoint-scale")  # fmt: skip
     args = p.parse_args(argv)
+    if args.keypoint_scale is not None and not args.keypoint_scale.is_dir():
+        p.error(f"--keypoint-scale: no such folder: {args.keypoint_scale}")
+    if args.scale_crops < 8:
+        p.error(f"--scale-crops: expected at least 8 renders, got {args.scale_crops}")
     earlier = earlier_facts(args.continues)
     from kdfvote.model import load_model
     from kdfvote.weights import save_weights
@@ -121,6 +154,12 @@ def main(argv=None) -> int:
     meta = dict(model.checkpoint_meta)
     meta["object"] = dict(meta["object"], name="lmo")
     meta["trained"] = training_facts(meta, args.log, earlier)
+    if args.keypoint_scale is not None:
+        scale = keypoint_scale(model, args.root, args.keypoint_scale, args.scale_crops)
+        meta["vote"] = {**(meta.get("vote") or {}), "keypoint_scale": scale}
+        print(
+            f"keypoint_scale {scale} (from {args.scale_crops} renders over {args.keypoint_scale})"
+        )
     meta["config"] = portable(meta.get("config") or {})
     save_weights(args.out, model, meta, int8=False)
     print(f"wrote {args.out} ({args.out.stat().st_size / 1e6:.1f} MB)")

@@ -37,6 +37,7 @@ __all__ = [
     "pose_from_fields",
     "pose_from_keypoints",
     "solver_for",
+    "spread_keypoints",
     "supported_keypoints",
     "unlike_training",
 ]
@@ -375,6 +376,40 @@ def _vote_settings(
     return kw
 
 
+def _keypoint_scale(given: Any, meta: dict[str, Any]) -> float:
+    """The factor of :func:`spread_keypoints`: given, else stored with the weights, else 1."""
+    name = "keypoint_scale"
+    if given is None:
+        given, name = (
+            (meta.get("vote") or {}).get("keypoint_scale", 1.0),
+            "meta['vote']['keypoint_scale']",
+        )
+    if isinstance(given, bool) or not isinstance(given, (int, float, np.number)):
+        raise TypeError(f"{name}: expected a number > 0, got {type(given).__name__}")
+    if not (np.isfinite(given) and given > 0):
+        raise ValueError(f"{name}: expected a finite number > 0, got {given!r}")
+    return float(given)
+
+
+def spread_keypoints(res: Any, scale: float) -> Any:
+    """A vote's result with its keypoints moved away from their centroid by ``scale`` (the
+    mean of those it found; the NaN ones stay NaN) and their covariances by ``scale**2``: the
+    same constellation, ``scale`` times as large. ``scale == 1`` returns ``res`` itself."""
+    if scale == 1.0:
+        return res
+    kp = np.asarray(res.keypoints, dtype=np.float64)
+    found = np.isfinite(kp).all(axis=-1)
+    if found.sum() < 2:
+        return res
+    centre = kp[found].mean(axis=0)
+    cov = res.covariance
+    return replace(
+        res,
+        keypoints=centre + (kp - centre) * scale,
+        covariance=None if cov is None else np.asarray(cov) * scale**2,
+    )
+
+
 def _training_view(meta: dict[str, Any]) -> tuple[tuple[int, int] | None, np.ndarray | None]:
     """``(size (H, W), K)`` of the images the network was trained on, where the metadata tells
     (``meta["camera"]``, or the toy set's scenes); None for what it does not."""
@@ -522,6 +557,12 @@ class PoseEstimator:
             pose's settings (:func:`pose_from_keypoints`). With the axis solver the keypoints
             are moved onto the predicted mask's symmetry axis before the pose
             (``onto_axis=False`` turns that off).
+        keypoint_scale: move the voted keypoints away from their centroid by this factor
+            before the pose (> 0; 1: as voted). A network's voted keypoints spread less than
+            the true ones (a shrunk object reads as a farther one); the factor measured on
+            held-out renders of its training recipe is stored with its weights
+            (``meta["vote"]["keypoint_scale"]``, ``tools/keypoint_scale.py``) and is the
+            default, else 1.
 
     Attributes:
         vote_kwargs: what each vote is called with (settled: tuned values, refinement, limit).
@@ -557,6 +598,7 @@ class PoseEstimator:
         min_voters: int = MIN_VOTERS,
         min_inliers: int = MIN_INLIERS,
         onto_axis: bool = True,
+        keypoint_scale: float | None = None,
         obj_id: int | None = None,
     ) -> None:
         meta = getattr(model, "checkpoint_meta", None) or {}
@@ -603,6 +645,7 @@ class PoseEstimator:
         self.vote_kwargs = _vote_settings(
             self.field, given, meta.get("vote"), self.max_distance, bool(weighted)
         )
+        self.keypoint_scale = _keypoint_scale(keypoint_scale, meta)
         self._trained_on = _training_view(meta)
         self._depths = _training_depths(meta)
         self._warned: set[tuple] = set()
@@ -923,7 +966,7 @@ class PoseEstimator:
         mask = pred.mask[index] > self.mask_threshold
         if not mask.any():
             raise ValueError("image: the network found no object pixel (empty mask)")
-        res = self.vote(pred, mask, index=index)
+        res = spread_keypoints(self.vote(pred, mask, index=index), self.keypoint_scale)
         pose = pose_from_keypoints(
             res, item["K"], self.keypoints_3d, solver=self.solver, mask=mask, **self.pose_kwargs
         )
