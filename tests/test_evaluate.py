@@ -626,3 +626,29 @@ class TestIntegerArguments:
     def test_report_objects(self):
         with pytest.raises(TypeError, match="objects"):
             build_report([{"obj_id": 1, "add_s": True}], objects=[1.5])
+
+
+def test_cli_fits_the_depth_to_the_bop_models(tmp_path, capsys):
+    """``kdfvote eval`` fits each pose's depth to the silhouette of the dataset's own model
+    (``--silhouette``, the default): the same rotation, the translation along the same ray;
+    ``--no-silhouette`` keeps the keypoint pose. A missing model is a usage error naming it."""
+    from kdfvote.cli import main
+
+    bop = tmp_path / "bop"
+    _swab_bop(bop, n=2)
+    argv = ["eval", "--pretrained", "swab=1", "--bop", str(bop), "--boxes", "gt", "--no-progress"]
+    runs = {}
+    for flag in ("--silhouette", "--no-silhouette"):
+        stem, js = tmp_path / flag.strip("-"), tmp_path / f"{flag.strip('-')}.json"
+        assert main([*argv, flag, "--out", str(stem), "--json", str(js)]) == 0
+        assert json.loads(js.read_text())["settings"]["silhouette"] is (flag == "--silhouette")
+        runs[flag] = json.loads(stem.with_suffix(".records.json").read_text())
+    for fit, plain in zip(runs["--silhouette"], runs["--no-silhouette"], strict=True):
+        np.testing.assert_allclose(fit["R"], plain["R"])
+        t, u = np.asarray(fit["t"]), np.asarray(plain["t"])
+        np.testing.assert_allclose(t / t[2], u / u[2], atol=1e-9)
+    assert any(f["t"] != p["t"] for f, p in zip(*runs.values(), strict=True))
+    (bop / "models" / "obj_000001.ply").unlink()
+    assert main([*argv, "--out", str(tmp_path / "x")]) == 2
+    err = capsys.readouterr().err
+    assert "--silhouette" in err and "obj_000001.ply" in err and "--no-silhouette" in err

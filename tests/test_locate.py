@@ -259,3 +259,26 @@ def test_class_probabilities_torch_and_onnx_agree(lmo, rendered_frame):
     assert p_torch.shape == p_onnx.shape == (1, 9, 128, 128)
     assert np.allclose(p_torch.sum(axis=1), 1.0, atol=1e-5)
     assert np.abs(p_torch - p_onnx).max() < 1e-3
+
+
+def test_predictions_say_where_other_objects_are(lmo, rendered_frame):
+    """``Prediction.others`` of a network of several objects: the probability of any other of
+    its classes, the same from torch and ONNX; None for a network of one."""
+    require("onnxruntime")
+    from kdfvote.export import OnnxKDFNet
+    from kdfvote.weights import pretrained_path
+
+    img, _, _ = rendered_frame
+    crop = np.ascontiguousarray(img[:128, :128])
+    probs = lmo.model.predict_classes(crop, bf16=False)[0]
+    o = lmo.model.obj_ids.index(5)
+    pred = lmo.model.predict_fields(crop, bf16=False, obj_id=5)
+    want = 1.0 - probs[0] - probs[1 + o]
+    np.testing.assert_allclose(pred.others[0], np.clip(want, 0, 1), atol=1e-5)
+    np.testing.assert_allclose(pred.mask[0], probs[1 + o], atol=1e-5)
+    onnx = OnnxKDFNet(pretrained_path("lmo", "onnx")).predict_fields(crop, obj_id=5)
+    assert np.abs(onnx.others - pred.others).max() < 1e-3
+    from kdfvote import PoseEstimator
+
+    swab = PoseEstimator.pretrained("swab", runtime="torch")
+    assert swab.model.predict_fields(np.zeros((64, 64, 3), np.uint8)).others is None

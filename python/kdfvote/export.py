@@ -363,19 +363,22 @@ class OnnxKDFNet:
         r = self.r if r is None else float(r)
         o = object_index(self.obj_ids, obj_id)
         out = self(_to_nchw(images))
+        others = None
         if self.num_objects > 1:  # object o's channels, its class probability as the mask
             name = "kdf" if self.field == "distance" else "direction"
             c = self.num_keypoints * (1 if self.field == "distance" else 2)
             out[name] = out[name][:, o * c : (o + 1) * c]
             z = out["mask"].astype(np.float64)
             z = np.exp(z - z.max(axis=1, keepdims=True))
-            mask = (z[:, o + 1] / z.sum(axis=1)).astype(np.float32)
+            p = z / z.sum(axis=1, keepdims=True)
+            mask = p[:, o + 1].astype(np.float32)
+            others = np.clip(1.0 - p[:, 0] - p[:, o + 1], 0.0, 1.0).astype(np.float32)
         else:
             with np.errstate(over="ignore"):  # exp(-logit) = inf far outside: probability 0
                 mask = 1.0 / (1.0 + np.exp(-out["mask"][:, 0].astype(np.float32)))
         if self.field == "direction":
             v = out["direction"]
             n, _, h, w = v.shape
-            return Prediction(None, mask, None, v.reshape(n, self.num_keypoints, 2, h, w))
+            return Prediction(None, mask, None, v.reshape(n, self.num_keypoints, 2, h, w), others)
         t = np.ascontiguousarray(out["kdf"], dtype=np.float32)
-        return Prediction(_kdf.decode(t, r), mask, t)
+        return Prediction(_kdf.decode(t, r), mask, t, None, others)

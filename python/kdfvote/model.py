@@ -319,8 +319,9 @@ class KDFNet(nn.Module):
                 the CPU has native bf16 (AMX / AVX512-BF16, :func:`kdfvote.model.cpu_bf16`).
                 Outputs are float32 either way; CUDA always runs in float32 here.
             obj_id: for a network of several objects, the object (one of :attr:`obj_ids`) whose
-                fields and mask to return (its class probability of the segmentation); required
-                there, and must be None or the one id for a single-object network.
+                fields and mask to return (its class probability of the segmentation; ``others``
+                the other objects' together); required there, and must be None or the one id
+                for a single-object network.
 
         Returns:
             :class:`Prediction` (distances (N, K, H, W), mask (N, H, W), t (N, K, H, W), all
@@ -330,21 +331,25 @@ class KDFNet(nn.Module):
         o = self.object_index(obj_id)
         as_numpy = not isinstance(images, torch.Tensor)
         out = self._eval_forward(images, o, bf16)
+        others = None
         if self.num_objects > 1:
-            mask = torch.softmax(out["mask"].float(), dim=1)[:, o + 1]
+            p = torch.softmax(out["mask"].float(), dim=1)
+            mask = p[:, o + 1]
+            others = (1.0 - p[:, 0] - mask).clamp_(0.0, 1.0)  # any other object's class
         else:
             mask = torch.sigmoid(out["mask"].float())[:, 0]
+
+        def done(*fields):
+            if as_numpy:
+                fields = tuple(None if f is None else f.cpu().numpy() for f in fields)
+            return Prediction(*fields)
+
         if self.field == "direction":
             n, _, h, w = out["direction"].shape
             v = out["direction"].float().reshape(n, self.num_keypoints, 2, h, w).contiguous()
-            if as_numpy:
-                return Prediction(None, mask.cpu().numpy(), None, v.cpu().numpy())
-            return Prediction(None, mask, None, v)
+            return done(None, mask, None, v, others)
         t = out["kdf"].float().contiguous()
-        dist = _kdf.decode(t, r)
-        if as_numpy:
-            return Prediction(dist.cpu().numpy(), mask.cpu().numpy(), t.cpu().numpy())
-        return Prediction(dist, mask, t)
+        return done(_kdf.decode(t, r), mask, t, None, others)
 
     def _eval_forward(self, images: Any, o: int, bf16: bool | None) -> dict[str, torch.Tensor]:
         """The raw outputs in eval mode (the mode restored after), object ``o``'s fields; bf16

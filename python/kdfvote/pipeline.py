@@ -66,6 +66,9 @@ class Pose:
             over all K keypoints and divided by K, so an unused keypoint counts 0. Threshold it
             to drop poses (docs/pipeline.md); ``kdfvote eval`` and ``predict`` write it as the
             BOP CSV's score.
+        silhouette_iou: with the estimator's ``mesh``, the IoU of the object's silhouette at
+            the pose with the network's mask, after the depth fit (:mod:`kdfvote.silhouette`);
+            None without a mesh.
     """
 
     R: np.ndarray
@@ -76,6 +79,7 @@ class Pose:
     used: np.ndarray
     solver: str = "pnp"
     confidence: float = float("nan")
+    silhouette_iou: float | None = None
 
     def to_dict(self) -> dict[str, Any]:
         out = {}
@@ -376,6 +380,19 @@ def _vote_settings(
     return kw
 
 
+def _object_mesh(mesh: Any) -> Any:
+    """``mesh`` as a :class:`kdfvote.data.mesh.Mesh` (read from a path), or None."""
+    if mesh is None:
+        return None
+    from .data.mesh import Mesh, load_mesh
+
+    if isinstance(mesh, Mesh):
+        return mesh
+    if isinstance(mesh, (str, os.PathLike)):
+        return load_mesh(mesh)
+    raise TypeError(f"mesh: expected a Mesh, a PLY / OBJ path or None, got {type(mesh).__name__}")
+
+
 def _keypoint_scale(given: Any, meta: dict[str, Any]) -> float:
     """The factor of :func:`spread_keypoints`: given, else stored with the weights, else 1."""
     name = "keypoint_scale"
@@ -563,6 +580,11 @@ class PoseEstimator:
             held-out renders of its training recipe is stored with its weights
             (``meta["vote"]["keypoint_scale"]``, ``tools/keypoint_scale.py``) and is the
             default, else 1.
+        mesh: the object's mesh (a :class:`kdfvote.data.mesh.Mesh` or a PLY / OBJ path, in the
+            keypoints' units): with it, each pose's depth is moved along its line of sight to
+            where the rendered silhouette best matches the network's mask (pixels of its other
+            objects may hide it), :func:`kdfvote.silhouette.fit_depth`. None: the keypoint
+            pose as it is. :meth:`with_mesh` gives this estimator with another.
 
     Attributes:
         vote_kwargs: what each vote is called with (settled: tuned values, refinement, limit).
@@ -599,6 +621,7 @@ class PoseEstimator:
         min_inliers: int = MIN_INLIERS,
         onto_axis: bool = True,
         keypoint_scale: float | None = None,
+        mesh: Any = None,
         obj_id: int | None = None,
     ) -> None:
         meta = getattr(model, "checkpoint_meta", None) or {}
@@ -646,6 +669,7 @@ class PoseEstimator:
             self.field, given, meta.get("vote"), self.max_distance, bool(weighted)
         )
         self.keypoint_scale = _keypoint_scale(keypoint_scale, meta)
+        self.mesh = _object_mesh(mesh)
         self._trained_on = _training_view(meta)
         self._depths = _training_depths(meta)
         self._warned: set[tuple] = set()
@@ -721,6 +745,7 @@ class PoseEstimator:
         meta = getattr(self.model, "checkpoint_meta", None) or {}
         other.keypoints_3d = _model_keypoints(None, meta, other._object)
         other.solver = solver_for(other.keypoints_3d)
+        other.mesh = None  # another object: not this one's mesh (with_mesh gives it its own)
         other._warned = set()
         return other
 
@@ -970,12 +995,33 @@ class PoseEstimator:
         pose = pose_from_keypoints(
             res, item["K"], self.keypoints_3d, solver=self.solver, mask=mask, **self.pose_kwargs
         )
+        if self.mesh is not None:
+            pose = self._fit_depth(pose, pred, index, item["K"], mask)
         self._check_depth(pose)
         if "crop" in item:
             A = np.asarray(item["crop"], dtype=np.float64)
             kp = (pose.keypoints_2d - A[:, 2]) / np.diag(A[:, :2])
             pose = replace(pose, keypoints_2d=kp)
         return pose
+
+    def _fit_depth(self, pose: Pose, pred: Any, index: int, K: Any, mask: np.ndarray) -> Pose:
+        """The pose with its depth fitted to the mask's outline (:attr:`mesh`)."""
+        from .silhouette import fit_depth
+
+        others = getattr(pred, "others", None)
+        others = None if others is None else np.asarray(others[index]) > 0.5
+        fit = fit_depth(self.mesh, pose.R, pose.t, K, mask, others, num_threads=self._threads())
+        return replace(pose, t=pose.t * fit.scale, silhouette_iou=fit.iou)
+
+    def _threads(self) -> int | None:
+        return self.vote_kwargs.get("num_threads")
+
+    def with_mesh(self, mesh: Any) -> PoseEstimator:
+        """This estimator (the same network and settings) fitting each pose's depth to the
+        silhouette of ``mesh`` (see ``mesh`` in the class docstring; None: not at all)."""
+        other = copy.copy(self)
+        other.mesh = _object_mesh(mesh)
+        return other
 
     def _check_depth(self, pose: Pose) -> None:
         """Warn when the pose's depth is more than :data:`DEPTH_FACTOR` off the training

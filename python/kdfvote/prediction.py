@@ -48,9 +48,12 @@ class Prediction(NamedTuple):
         mask: (N, H, W) float32 mask probabilities in [0, 1] (threshold at 0.5 for the vote's mask).
         t: (N, K, H, W) float32 raw parameterised outputs (None for a direction model).
         directions: (N, K, 2, H, W) float32 direction fields of a direction model, else None.
+        others: (N, H, W) float32, for a network of several objects the probability that a
+            pixel shows another of them (where this one may be hidden), else None.
     """
 
     distances: Any
     mask: Any
     t: Any
     directions: Any = None
+    others: Any = None

@@ -48,6 +48,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "without torch",
     )
     p.add_argument("--bop", required=True, help="BOP dataset root (with models/ and the split)")
+    p.add_argument(
+        "--silhouette",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="--fields model: fit each pose's depth to the silhouette of the object's BOP model "
+        "against the network's mask (kdfvote.silhouette)",
+    )
     p.add_argument("--split", default="test")
     p.add_argument(
         "--targets",
@@ -167,7 +174,19 @@ def _models(args: argparse.Namespace, device: str) -> tuple[dict, dict]:
             )
         elif (meta.get("object") or {}).get("keypoints_3d") is not None:
             kp3d[obj] = np.asarray(meta["object"]["keypoints_3d"], dtype=np.float64)
+    if args.silhouette:
+        estimators = {obj: est.with_mesh(_model_path(args, obj)) for obj, est in estimators.items()}
     return estimators, kp3d
+
+
+def _model_path(args: argparse.Namespace, obj_id: int) -> Path:
+    """The BOP model of ``obj_id`` (``--silhouette``), or a usage error naming it."""
+    path = Path(args.bop) / "models" / f"obj_{obj_id:06d}.ply"
+    if not path.is_file():
+        raise UsageError(
+            f"--silhouette: {path}: no such model for object {obj_id} (or --no-silhouette)"
+        )
+    return path
 
 
 def _pretrained(spec: str, device: str) -> dict[int, Any]:
@@ -272,6 +291,7 @@ def _settings(args, boxes, box_label, records, world, elapsed) -> dict[str, Any]
         "bop": str(args.bop),
         "split": args.split,
         "checkpoints": list(args.checkpoints),
+        "silhouette": bool(args.silhouette) if args.fields == "model" else None,
         "limit": args.limit,
         "noise_sigma": args.noise_sigma if args.fields == "noisy" else None,
         "noise_outliers": args.noise_outliers if args.fields == "noisy" else None,

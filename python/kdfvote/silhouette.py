@@ -1,0 +1,139 @@
+"""The depth of a pose from the object's silhouette: the mesh rendered at the pose, moved along
+its line of sight, against the network's own segmentation.
+
+A single camera fixes the depth of a keypoint pose least well: PnP reads it from the size of the
+voted constellation, and on the real LM-O crops a few pixels of error in that size are several
+per cent of depth, where ADD(-S) allows about one (docs/evaluation.md). The network's mask holds a
+second measure of the size: its outline. :func:`fit_depth` keeps the rotation and the point the
+object's origin projects to, and scales the translation (``t -> s t``, the object nearer or
+farther along its ray) to the ``s`` whose rendered silhouette best matches the mask.
+
+Occlusion: where the network sees one of its other objects (``others``), this object may be
+hidden, so a rendered pixel there is not counted against the fit; everywhere else a rendered
+pixel off the mask, or a mask pixel off the render, is. The score is that IoU.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+__all__ = ["DEPTH_SEARCH", "DepthFit", "fit_depth"]
+
+#: The range of depth factors :func:`fit_depth` searches (the pose's depth times 0.8 to 1.25).
+DEPTH_SEARCH = (0.8, 1.25)
+_COARSE = 41  # log-spaced over DEPTH_SEARCH, 1.0 in the middle: steps of 1.1 %
+_FINE = 11  # around the best coarse step, a tenth of one apart
+
+
+@dataclass(frozen=True)
+class DepthFit:
+    """What :func:`fit_depth` found.
+
+    Attributes:
+        scale: the factor the translation is multiplied by (1.0: the pose's own depth).
+        iou: the silhouette's IoU with the mask at that depth (pixels that may be hidden left
+            out), in [0, 1].
+        iou_before: the same at the pose's own depth.
+    """
+
+    scale: float
+    iou: float
+    iou_before: float
+
+
+def _bool_image(x: Any, arg: str, shape: tuple[int, ...] | None = None) -> np.ndarray:
+    a = np.asarray(x)
+    if a.ndim != 2 or a.shape[0] < 1 or a.shape[1] < 1:
+        raise ValueError(f"{arg}: expected an (H, W) array, got shape {a.shape}")
+    if shape is not None and a.shape != shape:
+        raise ValueError(f"{arg}: expected the mask's shape {shape}, got {a.shape}")
+    if a.dtype != bool:
+        raise TypeError(f"{arg}: expected a bool array, got {a.dtype}")
+    return a
+
+
+def _pose(R: Any, t: Any) -> tuple[np.ndarray, np.ndarray]:
+    R = np.asarray(R, dtype=np.float64)
+    t = np.asarray(t, dtype=np.float64).reshape(-1)
+    if R.shape != (3, 3) or not np.isfinite(R).all():
+        raise ValueError(f"R: expected a finite (3, 3) rotation, got shape {R.shape}")
+    if t.shape != (3,) or not np.isfinite(t).all() or t[2] <= 0:
+        raise ValueError(f"t: expected a finite (3,) translation in front of the camera, got {t}")
+    return R, t
+
+
+def _ious(mesh, R, t, scales, K, mask, free, num_threads) -> np.ndarray:
+    from .data.render import render_batch
+
+    h, w = mask.shape
+    poses = [[(R, t * s)] for s in scales]
+    renders = render_batch(mesh, poses, K, w, h, num_threads=num_threads)
+    out = np.empty(len(scales))
+    for i, r in enumerate(renders):
+        drawn = r.mask(0) & free
+        inter = np.count_nonzero(drawn & mask)
+        union = np.count_nonzero(drawn | mask)
+        out[i] = inter / union if union else 0.0
+    return out
+
+
+def fit_depth(
+    mesh,
+    R: Any,
+    t: Any,
+    K: Any,
+    mask: Any,
+    others: Any = None,
+    *,
+    num_threads: int | None = None,
+) -> DepthFit:
+    """The depth factor ``s`` in :data:`DEPTH_SEARCH` whose silhouette, the mesh rendered at
+    ``(R, s t)`` through ``K``, best matches ``mask``.
+
+    Args:
+        mesh: the object's :class:`kdfvote.data.mesh.Mesh`, in the pose's units.
+        R, t: the pose (model to camera); ``t[2] > 0``.
+        K: (3, 3) intrinsics of the image ``mask`` is in.
+        mask: (H, W) bool, the pixels the network gives the object.
+        others: (H, W) bool or None, the pixels it gives another of its objects: where this
+            one may be hidden (not counted against a silhouette drawn there).
+        num_threads: the renderer's threads (default: all cores).
+
+    Returns:
+        A :class:`DepthFit`; ``scale`` 1.0 where no depth in the range beats the pose's own.
+        Searched on 41 factors 1.1 % apart, then 11 a tenth of that apart around the best.
+
+    Raises:
+        ValueError: bad shapes, a pose behind the camera, an empty mask.
+        TypeError: masks that are not bool.
+    """
+    from .data.mesh import Mesh
+    from .geometry import check_intrinsics
+
+    if not isinstance(mesh, Mesh):
+        raise TypeError(f"mesh: expected a kdfvote.data.mesh.Mesh, got {type(mesh).__name__}")
+    R, t = _pose(R, t)
+    K = check_intrinsics(K)
+    mask = _bool_image(mask, "mask")
+    if not mask.any():
+        raise ValueError("mask: no object pixel to fit a silhouette to")
+    free = np.ones_like(mask) if others is None else ~_bool_image(others, "others", mask.shape)
+    lo, hi = (math.log(v) for v in DEPTH_SEARCH)
+    coarse = np.exp(np.linspace(lo, hi, _COARSE))
+    coarse[_COARSE // 2] = 1.0  # exactly the pose's own depth
+    ious = _ious(mesh, R, t, coarse, K, mask, free, num_threads)
+    before = float(ious[_COARSE // 2])
+    best = int(np.argmax(ious))
+    step = (hi - lo) / (_COARSE - 1)
+    fine = coarse[best] * np.exp(np.linspace(-step / 2, step / 2, _FINE))
+    fine_ious = _ious(mesh, R, t, fine, K, mask, free, num_threads)
+    scale, iou = float(coarse[best]), float(ious[best])
+    if fine_ious.max() > iou:
+        scale, iou = float(fine[int(np.argmax(fine_ious))]), float(fine_ious.max())
+    if iou <= before:  # no better depth: keep the pose's own
+        return DepthFit(1.0, before, before)
+    return DepthFit(scale, iou, before)
