@@ -411,3 +411,23 @@ class TestPredictErrors:
         err = self._err(capsys)
         assert rc == 2 and len(err) == 1 and "bad.png" in err[0]
         assert not (out / "poses.json").exists()
+
+
+def test_predict_mesh_fits_the_depth(tmp_path):
+    """``--mesh``: the outline drawn and the depth fitted to the silhouette (the pose says how
+    well it matched); the rotation is the keypoint pose's."""
+    root = require_data("lmo")
+    img = _lmo_image(root)
+    k = "572.4114,573.57043,325.2611,242.04899"
+    roi = ",".join(map(str, _lmo_box(root, img, 9)))
+    entries = {}
+    for name, extra in (("plain", []), ("mesh", ["--mesh", str(root / "models/obj_000009.ply")])):
+        out = tmp_path / name
+        argv = ["predict", "lmo", str(img), "--K", k, "--obj-id", "9", "--roi", roi]
+        assert main([*argv, "--out", str(out), *extra]) == 0
+        entries[name] = json.loads((out / "poses.json").read_text())[str(img)]
+    assert entries["plain"]["silhouette_iou"] is None
+    assert 0.3 < entries["mesh"]["silhouette_iou"] <= 1.0
+    np.testing.assert_allclose(entries["mesh"]["R"], entries["plain"]["R"])
+    t, u = np.asarray(entries["mesh"]["t"]), np.asarray(entries["plain"]["t"])
+    np.testing.assert_allclose(t / t[2], u / u[2], atol=1e-9)

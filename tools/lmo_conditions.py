@@ -76,7 +76,9 @@ def run(root: Path, limit: int | None) -> dict[str, dict[str, Any]]:
 
     ids = list(PRETRAINED_OBJECTS["lmo"])
     first = PoseEstimator.pretrained("lmo", obj_id=ids[0])
-    estimators = {i: first.for_object(i) for i in ids}
+    # as kdfvote eval runs it (--silhouette): each pose's depth fitted to its BOP model
+    models = root / "models"
+    estimators = {i: first.for_object(i).with_mesh(models / f"obj_{i:06d}.ply") for i in ids}
 
     class Changed(BOPDataset):
         change: Callable[[dict[str, Any]], dict[str, Any]] | None = None

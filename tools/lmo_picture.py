@@ -49,7 +49,9 @@ def main(argv=None) -> int:
                 img, viz.silhouette(mesh, it["K"], it["R"], it["t"], 480, 640)
             )
             try:
-                pose = est.for_object(o).estimate(it["image"], it["K"], roi=it["bbox_visib"])
+                # as kdfvote eval runs it (--silhouette): the depth fitted to the model
+                one = est.for_object(o).with_mesh(mesh)
+                pose = one.estimate(it["image"], it["K"], roi=it["bbox_visib"])
             except ValueError:
                 continue
             img = viz.draw_outline(img, viz.silhouette(mesh, it["K"], pose.R, pose.t, 480, 640))

@@ -70,7 +70,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--poses", default=None, help="--video / --camera: the per-frame poses JSON file"
     )
     p.add_argument("--max-frames", type=positive_int, default=None, help="stop after N frames")
-    p.add_argument("--mesh", default=None, help="the object's mesh (.ply, .obj) for outlines")
+    p.add_argument(
+        "--mesh",
+        default=None,
+        help="the object's mesh (.ply, .obj, in the model's units): its outline is drawn, and "
+        "each pose's depth fitted to its silhouette (kdfvote.silhouette)",
+    )
     p.add_argument("--device", default="cpu")
     p.add_argument(
         "--roi",
@@ -414,6 +419,8 @@ def run(args: argparse.Namespace) -> int:
         )
     dets = _detections(args, obj_id)
     draw = _Drawing(args, est)
+    if args.mesh is not None:
+        est = est.with_mesh(draw.mesh)
     if args.video is not None or args.camera is not None:
         from .predict_video import run_stream
 
