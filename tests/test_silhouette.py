@@ -48,15 +48,17 @@ def test_the_right_depth_stays(box, truth):
 
 
 def test_pixels_of_other_objects_may_hide_it(box, truth):
-    """The left half hidden by another object: told so, the fit keeps the depth; not told, the
-    smaller outline reads as a farther object."""
+    """The left half hidden by another object: told so, the fit finds the depth with the
+    silhouette matching all that is seen; not told, the hidden half counts against every
+    depth."""
     hidden = np.zeros_like(truth)
     hidden[:, :64] = True
     seen = truth & ~hidden
     told = fit_depth(box, R, T * 1.06, K, seen, hidden)
     assert abs(told.scale * 1.06 - 1) < 0.006, told
+    assert told.iou > 0.99
     blind = fit_depth(box, R, T * 1.06, K, seen)
-    assert abs(blind.scale * 1.06 - 1) > 3 * abs(told.scale * 1.06 - 1), (told, blind)
+    assert blind.iou < 0.8, blind
 
 
 def test_out_of_range_stops_at_its_end(box, truth):

@@ -386,11 +386,13 @@ def _object_mesh(mesh: Any) -> Any:
         return None
     from .data.mesh import Mesh, load_mesh
 
-    if isinstance(mesh, Mesh):
-        return mesh
     if isinstance(mesh, (str, os.PathLike)):
-        return load_mesh(mesh)
-    raise TypeError(f"mesh: expected a Mesh, a PLY / OBJ path or None, got {type(mesh).__name__}")
+        mesh = load_mesh(mesh)
+    if not isinstance(mesh, Mesh):
+        raise TypeError(
+            f"mesh: expected a Mesh, a PLY / OBJ path or None, got {type(mesh).__name__}"
+        )
+    return mesh
 
 
 def _keypoint_scale(given: Any, meta: dict[str, Any]) -> float:

@@ -25,8 +25,8 @@ __all__ = ["DEPTH_SEARCH", "DepthFit", "fit_depth"]
 
 #: The range of depth factors :func:`fit_depth` searches (the pose's depth times 0.8 to 1.25).
 DEPTH_SEARCH = (0.8, 1.25)
-_COARSE = 41  # log-spaced over DEPTH_SEARCH, 1.0 in the middle: steps of 1.1 %
-_FINE = 11  # around the best coarse step, a tenth of one apart
+_COARSE = 21  # log-spaced over DEPTH_SEARCH, 1.0 in the middle: steps of 2.2 %
+_FINE = 11  # from the best coarse step's neighbour to its other one: 0.45 % apart
 
 
 @dataclass(frozen=True)
@@ -105,7 +105,8 @@ def fit_depth(
 
     Returns:
         A :class:`DepthFit`; ``scale`` 1.0 where no depth in the range beats the pose's own.
-        Searched on 41 factors 1.1 % apart, then 11 a tenth of that apart around the best.
+        Searched on 21 factors 2.2 % apart, then on 11 from the best one's neighbour to the
+        other (0.45 % apart): 32 renders at the mask's size.
 
     Raises:
         ValueError: bad shapes, a pose behind the camera, an empty mask.
@@ -129,7 +130,7 @@ def fit_depth(
     before = float(ious[_COARSE // 2])
     best = int(np.argmax(ious))
     step = (hi - lo) / (_COARSE - 1)
-    fine = coarse[best] * np.exp(np.linspace(-step / 2, step / 2, _FINE))
+    fine = np.exp(np.clip(math.log(coarse[best]) + np.linspace(-step, step, _FINE), lo, hi))
     fine_ious = _ious(mesh, R, t, fine, K, mask, free, num_threads)
     scale, iou = float(coarse[best]), float(ious[best])
     if fine_ious.max() > iou:
