@@ -6,6 +6,9 @@ of their meshes only) into the shipped ``pretrained/lmo.pt`` and ``lmo.onnx``.
     python tools/ship_lmo.py runs/lmo6/checkpoint.pt --continues python/kdfvote/pretrained/lmo.pt \
         --log runs/lmo6/metrics.jsonl     # the earlier runs' facts from the shipped weights
 
+0. with ``--average CKPT ...``: the weights are the uniform average of CHECKPOINT's and those
+   (a "model soup" of runs that continued the same weights: tensor by tensor, BatchNorm's
+   running statistics too), recorded in ``meta["trained"]["averaged"]``;
 1. writes the weights (:func:`kdfvote.weights.save_weights`, float16; the network has no tensor
    large enough for int8) with the training facts in ``meta["trained"]`` (steps, images, wall time
    from the log, the data: meshes, photographs, pose ranges);
@@ -87,6 +90,30 @@ def training_facts(meta: dict, logs: list[Path] | None, earlier: dict | None = N
     }
 
 
+def average_into(model, paths: list[str]) -> None:
+    """``model``'s weights become the mean of its own and those of the checkpoints ``paths``
+    (float tensors; integer ones, such as BatchNorm's step counts, stay the model's)."""
+    import torch
+
+    from kdfvote.checkpoint import load_checkpoint
+
+    state = model.state_dict()
+    total = {k: v.double().clone() for k, v in state.items() if v.is_floating_point()}
+    for path in paths:
+        other = load_checkpoint(path)["model"]
+        if set(other) != set(state):
+            raise SystemExit(f"--average: {path} is not the same network (other tensor names)")
+        for k in total:
+            if other[k].shape != state[k].shape:
+                raise SystemExit(f"--average: {path}: {k} has shape {tuple(other[k].shape)}")
+            total[k] += other[k].double()
+    n = len(paths) + 1
+    with torch.no_grad():
+        model.load_state_dict(
+            {**state, **{k: (v / n).to(state[k].dtype) for k, v in total.items()}}
+        )
+
+
 def keypoint_scale(model, root: Path, backgrounds: Path, n: int) -> float:
     """The inverse of the voted keypoints' median spread (``tools/lmo_probe.py``) on ``n``
     renders of ``model``'s training recipe over ``backgrounds``."""
@@ -139,6 +166,14 @@ def main(argv=None) -> int:
         "training) and store it with the weights",
     )
     p.add_argument("--scale-crops", type=int, default=160, help="renders for --keypoint-scale")
+    p.add_argument(
+        "--average",
+        nargs="+",
+        default=[],
+        metavar="CKPT",
+        help="average CHECKPOINT's weights with these runs' (the same network, continued from "
+        "the same weights)",
+    )
     p.add_argument("--root", type=Path, default=ROOT.parent / "shared/data/lmo",
                    help="the folder of models/ for --keypoint-scale")  # fmt: skip
     args = p.parse_args(argv)
@@ -151,9 +186,14 @@ def main(argv=None) -> int:
     from kdfvote.weights import save_weights
 
     model = load_model(args.checkpoint)
+    if args.average:
+        average_into(model, args.average)
     meta = dict(model.checkpoint_meta)
     meta["object"] = dict(meta["object"], name="lmo")
     meta["trained"] = training_facts(meta, args.log, earlier)
+    if args.average:
+        names = [args.checkpoint, *args.average]
+        meta["trained"]["averaged"] = [str(Path(*Path(n).parts[-2:])) for n in names]
     if args.keypoint_scale is not None:
         scale = keypoint_scale(model, args.root, args.keypoint_scale, args.scale_crops)
         meta["vote"] = {**(meta.get("vote") or {}), "keypoint_scale": scale}
