@@ -16,7 +16,7 @@ There (one command; carry ``.gpu`` and ``python/kdfvote/_core.abi3.so``)::
 Then, here, from what came back::
 
     python tools/ship_lmo.py OUT/lmo-gpu.pt --continues python/kdfvote/pretrained/lmo.pt \
-        --log OUT/metrics.jsonl
+        --log OUT/metrics.jsonl --keypoint-scale HELD_OUT
 
 The recipe is the CPU runs' (docs/training.md, "The shipped LM-O model"): the same meshes, camera,
 ranges and photographs, from the shipped weights, with a larger batch (``--batch-size``, the peak

@@ -43,6 +43,7 @@ _SUBMODULES = (
     "geometry",
     "data",
     "locate",
+    "silhouette",
     "pipeline",
     "training",
     "evaluation",
