@@ -656,17 +656,9 @@ class PoseEstimator:
         self.pose_kwargs = _pose_settings(
             weighted, method, ransac, min_inlier_ratio, min_voters, min_inliers, onto_axis
         )
-        given = {
-            "n_voters": n_voters,
-            "n_triplets": n_triplets,
-            "threshold": threshold,
-            "refine": refine,
-            "seed": seed,
-            "num_threads": num_threads,
-            "strategy": strategy,
-            "n_hypotheses": n_hypotheses,
-            "cos_threshold": cos_threshold,
-        }
+        given = {"n_voters": n_voters, "n_triplets": n_triplets, "threshold": threshold,
+                 "refine": refine, "seed": seed, "num_threads": num_threads, "strategy": strategy,
+                 "n_hypotheses": n_hypotheses, "cos_threshold": cos_threshold}  # fmt: skip
         self.vote_kwargs = _vote_settings(
             self.field, given, meta.get("vote"), self.max_distance, bool(weighted)
         )
