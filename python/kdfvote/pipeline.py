@@ -580,7 +580,7 @@ class PoseEstimator:
             before the pose (> 0; 1: as voted). A network's voted keypoints spread less than
             the true ones (a shrunk object reads as a farther one); the factor measured on
             held-out renders of its training recipe is stored with its weights
-            (``meta["vote"]["keypoint_scale"]``, ``tools/keypoint_scale.py``) and is the
+            (``meta["vote"]["keypoint_scale"]``, ``tools/ship_lmo.py --keypoint-scale``) and is the
             default, else 1.
         mesh: the object's mesh (a :class:`kdfvote.data.mesh.Mesh` or a PLY / OBJ path, in the
             keypoints' units): with it, each pose's depth is moved along its line of sight to
