@@ -1,11 +1,12 @@
 """Benchmark: what fitting the depth to the silhouette costs (``PoseEstimator(mesh=...)``,
-kdfvote.silhouette).
+kdfvote.silhouette), and reading five crops on top of it (``views=5``).
 
 The shipped "lmo" model on real LM-O targets (``../shared/data/lmo``; timing, and a picture of
 what the fit does): the median wall time of one estimate from a GT box with the object's BOP
-model against, in the same process, the same estimate without it (the crop, the network, the
-vote and PnP). The ratio is what the numbers say; the times depend on the machine and on what
-else runs on it (the load average is printed).
+model against, in the same process, the same estimate without it (one crop, the network, the
+vote and PnP), and the fitted estimate from five crops (``--views``) against the same plain one.
+The ratios are what the numbers say; the times depend on the machine and on what else runs on
+it (the load average is printed).
 
 Prints a table; writes bench/results/silhouette.json (atomically) and bench/results/
 silhouette.png: per target, the network's mask (grey), the pixels of its other objects (blue),
@@ -73,11 +74,14 @@ def main(argv=None) -> int:
     ap.add_argument("--targets", type=int, default=8, help="one per object, this many")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--views", type=int, default=5, help="crops of the third timing")
     ap.add_argument("--data", type=Path, default=REPO.parent / "shared" / "data")
     ap.add_argument("--out", type=Path, default=RESULTS / "silhouette.json")
     args = ap.parse_args(argv)
     if args.targets < 1 or args.repeats < 1:
         ap.error("--targets, --repeats: expected at least 1")
+    if not 1 <= args.views <= 5:
+        ap.error(f"--views: expected a count in 1-5, got {args.views}")
 
     from kdfvote import viz
     from kdfvote.data.bop import BOPDataset
@@ -96,8 +100,9 @@ def main(argv=None) -> int:
         if obj in seen and len(seen) < len(base.model.obj_ids):
             continue
         seen.add(obj)
-        plain = base.for_object(obj)
+        plain = base.for_object(obj).with_views(1)  # one crop, whatever the weights store
         fitted = plain.with_mesh(bop.mesh(obj))
+        viewed = fitted.with_views(args.views)
         image, K, roi = item["image"], item["K"], item["bbox_visib"]
         try:
             p0, p1 = plain.estimate(image, K, roi=roi), fitted.estimate(image, K, roi=roi)
@@ -105,26 +110,31 @@ def main(argv=None) -> int:
             continue
         t0 = median_s(lambda plain=plain: plain.estimate(image, K, roi=roi), args.repeats)
         t1 = median_s(lambda fitted=fitted: fitted.estimate(image, K, roi=roi), args.repeats)
+        t2 = median_s(lambda viewed=viewed: viewed.estimate(image, K, roi=roi), args.repeats)
         z = float(np.ravel(item["t"])[2])
         rows.append({"scene_id": scene_id, "im_id": im_id, "obj_id": obj, "plain_s": t0,
-                     "silhouette_s": t1, "depth_error_plain": float(p0.t[2] / z - 1),
+                     "silhouette_s": t1, "views_s": t2, "depth_error_plain": float(p0.t[2] / z - 1),
                      "depth_error_silhouette": float(p1.t[2] / z - 1),
                      "silhouette_iou": p1.silhouette_iou})  # fmt: skip
         panels.append(panel(fitted, item, p0, p1))
     ratio = statistics.median(r["silhouette_s"] / r["plain_s"] for r in rows)
+    views_ratio = statistics.median(r["views_s"] / r["plain_s"] for r in rows)
     print(
-        "| target | estimate s | with the silhouette s | ratio | depth error: keypoints | fitted |"
+        f"| target | estimate s | with the silhouette s | ratio | + {args.views} views s | ratio "
+        "| depth error: keypoints | fitted |"
     )
-    print("|:--|--:|--:|--:|--:|--:|")
+    print("|:--|--:|--:|--:|--:|--:|--:|--:|")
     for r in rows:
         print(f"| {r['scene_id']}/{r['im_id']} obj {r['obj_id']} | {r['plain_s']:.3f} | "
               f"{r['silhouette_s']:.3f} | {r['silhouette_s'] / r['plain_s']:.2f} | "
+              f"{r['views_s']:.3f} | {r['views_s'] / r['plain_s']:.2f} | "
               f"{100 * r['depth_error_plain']:+.1f} % | "
               f"{100 * r['depth_error_silhouette']:+.1f} % |")  # fmt: skip
     load1 = os.getloadavg()
     print(
-        f"median: an estimate with the silhouette fit is {ratio:.2f}x one without; load average "
-        f"{load0[0]:.2f} before, {load1[0]:.2f} after"
+        f"median: an estimate with the silhouette fit is {ratio:.2f}x one without, and from "
+        f"{args.views} crops {views_ratio:.2f}x; load average {load0[0]:.2f} before, "
+        f"{load1[0]:.2f} after"
     )
     out = {
         "machine": platform.processor() or platform.machine(),
@@ -133,6 +143,8 @@ def main(argv=None) -> int:
         "load_before": load0,
         "load_after": load1,
         "silhouette_over_plain": ratio,
+        "views": args.views,
+        "views_over_plain": views_ratio,
         "targets": rows,
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)

@@ -431,3 +431,21 @@ def test_predict_mesh_fits_the_depth(tmp_path):
     np.testing.assert_allclose(entries["mesh"]["R"], entries["plain"]["R"])
     t, u = np.asarray(entries["mesh"]["t"]), np.asarray(entries["plain"]["t"])
     np.testing.assert_allclose(t / t[2], u / u[2], atol=1e-9)
+
+
+def test_predict_views_average_shifted_crops(tmp_path, capsys):
+    """``--views N``: each pose from N crops of the box (another pose than one crop's); a count
+    the estimator refuses is a usage error naming the flag, and nothing is written."""
+    root = require_data("lmo")
+    img = _lmo_image(root)
+    k = "572.4114,573.57043,325.2611,242.04899"
+    roi = ",".join(map(str, _lmo_box(root, img, 9)))
+    argv = ["predict", "lmo", str(img), "--K", k, "--obj-id", "9", "--roi", roi]
+    poses = {}
+    for views in ("1", "5"):
+        out = tmp_path / views
+        assert main([*argv, "--views", views, "--out", str(out)]) == 0
+        poses[views] = json.loads((out / "poses.json").read_text())[str(img)]
+    assert not np.allclose(poses["1"]["keypoints_2d"], poses["5"]["keypoints_2d"])
+    assert main([*argv, "--views", "7", "--out", str(tmp_path / "bad")]) == 2
+    assert "--views" in capsys.readouterr().err and not (tmp_path / "bad").exists()

@@ -243,3 +243,68 @@ def test_keypoint_scale_moves_the_pose_as_a_larger_object_would(item):
     net.checkpoint_meta["vote"] = {"keypoint_scale": -2}
     with pytest.raises(ValueError, match=r"meta\['vote'\]\['keypoint_scale'\]"):
         PoseEstimator(net)
+
+
+def _crop_network(item, roi):
+    """A crop-trained KDFNet that gives every crop the same fields: the item's keypoints where
+    they are in the centred crop around ``roi``. Its calls' batch sizes are in ``net.calls``."""
+    net = _fake_network(item, crop="object")
+    centre = PoseEstimator(net)._crops({"image": item["image"], "K": item["K"]}, roi, (128, 128))
+    A = np.asarray(centre["crop"])
+    kp = item["keypoints_2d"] * np.diag(A[:, :2]) + A[:, 2]
+    d = field(kp, 128, 128).astype(np.float32)
+    yy, xx = np.mgrid[:128, :128]
+    mask = (np.hypot(xx - kp[:, 0].mean(), yy - kp[:, 1].mean()) < 40).astype(np.float32)
+    net.calls = []
+
+    def predict_fields(images, r=None, *, bf16=None):
+        del r, bf16
+        n = 1 if np.ndim(images) == 3 else len(images)  # one image, or a batch
+        net.calls.append(n)
+        return Prediction(np.repeat(d[None], n, 0), np.repeat(mask[None], n, 0), None)
+
+    net.predict_fields = predict_fields
+    return net
+
+
+def test_views_average_the_keypoints_of_shifted_crops(item):
+    """Each view's keypoints are brought into the first crop's pixels and averaged. A network
+    that sees the same thing in every crop places the object where each crop puts it: with the
+    first two views (centred, shifted right) half the shift to the right; with five (right,
+    left, down, up) back where the centred crop alone has it."""
+    from kdfvote.pipeline import VIEW_SHIFTS
+
+    roi = tuple(float(v) for v in item["bbox"])
+    net = _crop_network(item, roi)
+    kw = {"onto_axis": False, "seed": 0}
+    plain = PoseEstimator(net, **kw).estimate(item["image"], item["K"], roi=roi)
+    assert net.calls == [1]
+    np.testing.assert_allclose(plain.keypoints_2d, item["keypoints_2d"], atol=0.3)
+    shift = VIEW_SHIFTS[0][0] * 1.3 * max(roi[2], roi[3])
+    two = PoseEstimator(net, views=2, **kw).estimate(item["image"], item["K"], roi=roi)
+    np.testing.assert_allclose(two.keypoints_2d - plain.keypoints_2d, [[shift / 2, 0.0]] * 4,
+                               atol=0.3)  # fmt: skip
+    net.calls.clear()
+    five = PoseEstimator(net, views=5, **kw).estimate(item["image"], item["K"], roi=roi)
+    assert net.calls == [1, 4]  # the extra views in one batch
+    np.testing.assert_allclose(five.keypoints_2d, plain.keypoints_2d, atol=0.3)
+    # estimate_many reads the same views
+    many = PoseEstimator(net, views=2, **kw).estimate_many([item["image"]], [item["K"]], [roi])
+    np.testing.assert_allclose(many[0].keypoints_2d, two.keypoints_2d, atol=1e-9)
+
+
+def test_views_default_to_the_weights_and_are_checked(item):
+    net = _fake_network(item, crop="object")
+    assert PoseEstimator(net).views == 1
+    net.checkpoint_meta["vote"] = {"views": 3}
+    assert PoseEstimator(net).views == 3
+    assert PoseEstimator(net, views=1).views == 1  # the argument wins
+    assert PoseEstimator(net).with_views(5).views == 5
+    for bad, exc in ((0, ValueError), (6, ValueError), (2.0, TypeError), (True, TypeError)):
+        with pytest.raises(exc, match="views"):
+            PoseEstimator(net, views=bad)
+    net.checkpoint_meta["vote"] = {"views": 9}
+    with pytest.raises(ValueError, match=r"meta\['vote'\]\['views'\]"):
+        PoseEstimator(net)
+    with pytest.raises(ValueError, match="views: 2 views need a network trained on object crops"):
+        PoseEstimator(_fake_network(item), views=2)  # native-scale windows: one view

@@ -652,3 +652,29 @@ def test_cli_fits_the_depth_to_the_bop_models(tmp_path, capsys):
     assert main([*argv, "--out", str(tmp_path / "x")]) == 2
     err = capsys.readouterr().err
     assert "--silhouette" in err and "obj_000001.ply" in err and "--no-silhouette" in err
+
+
+def test_cli_views_reach_the_estimators(tmp_path, capsys):
+    """``--views N`` makes each estimate read N crops (recorded in the settings); the default
+    is the model's. A count the estimator refuses is a usage error naming the flag: too many,
+    or several for a network that reads native-scale windows (the swab model)."""
+    from kdfvote.cli import main
+
+    root = require_data("lmo")
+    argv = ["eval", "--pretrained", "lmo=1", "--bop", str(root), "--obj-ids", "1", "--limit", "2",
+            "--boxes", "gt", "--no-silhouette", "--no-progress"]  # fmt: skip
+    runs = {}
+    for views in (None, 3):
+        stem, js = tmp_path / f"v{views}", tmp_path / f"v{views}.json"
+        flags = [] if views is None else ["--views", str(views)]
+        assert main([*argv, *flags, "--out", str(stem), "--json", str(js)]) == 0
+        assert json.loads(js.read_text())["settings"]["views"] == views
+        runs[views] = json.loads(stem.with_suffix(".records.json").read_text())
+    assert any(a["t"] != b["t"] for a, b in zip(runs[None], runs[3], strict=True))
+    assert main([*argv, "--views", "6", "--out", str(tmp_path / "x")]) == 2
+    err = capsys.readouterr().err
+    assert "--views" in err and "[1, 5]" in err
+    _swab_bop(tmp_path / "bop", n=1)
+    swab = ["eval", "--pretrained", "swab=1", "--bop", str(tmp_path / "bop"), "--views", "2"]
+    assert main([*swab, "--out", str(tmp_path / "y")]) == 2
+    assert "--views" in capsys.readouterr().err

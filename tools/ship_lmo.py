@@ -17,7 +17,10 @@ of their meshes only) into the shipped ``pretrained/lmo.pt`` and ``lmo.onnx``.
    much smaller the voted keypoints spread than the true ones (``tools/lmo_probe.py``'s
    "spread") and stores its inverse as ``meta["vote"]["keypoint_scale"]``, which
    :class:`kdfvote.pipeline.PoseEstimator` applies before the pose (no LM-O frame is read);
-3. exports the same numbers to ONNX (``tools/export_pretrained.py``), checked against torch.
+3. with ``--views N``: stores ``meta["vote"]["views"]``, the crops each estimate reads and
+   averages (:class:`kdfvote.pipeline.PoseEstimator` ``views``), as ``tools/lmo_views.py`` chose
+   it on held-out renders;
+4. exports the same numbers to ONNX (``tools/export_pretrained.py``), checked against torch.
 
 No LM-O frame is read here: the vote keeps the limit the network was trained with. The shipped
 model is measured on the frames by ``kdfvote eval --pretrained lmo`` (docs/evaluation.md).
@@ -174,11 +177,14 @@ def main(argv=None) -> int:
         help="average CHECKPOINT's weights with these runs' (the same network, continued from "
         "the same weights)",
     )
+    p.add_argument("--views", type=int, default=None, help="crops per estimate to store (1-5)")
     p.add_argument("--root", type=Path, default=ROOT.parent / "shared/data/lmo",
                    help="the folder of models/ for --keypoint-scale")  # fmt: skip
     args = p.parse_args(argv)
     if args.keypoint_scale is not None and not args.keypoint_scale.is_dir():
         p.error(f"--keypoint-scale: no such folder: {args.keypoint_scale}")
+    if args.views is not None and not 1 <= args.views <= 5:
+        p.error(f"--views: expected a count in 1-5, got {args.views}")
     if args.scale_crops < 8:
         p.error(f"--scale-crops: expected at least 8 renders, got {args.scale_crops}")
     earlier = earlier_facts(args.continues)
@@ -200,6 +206,8 @@ def main(argv=None) -> int:
         print(
             f"keypoint_scale {scale} (from {args.scale_crops} renders over {args.keypoint_scale})"
         )
+    if args.views is not None:
+        meta["vote"] = {**(meta.get("vote") or {}), "views": args.views}
     meta["config"] = portable(meta.get("config") or {})
     save_weights(args.out, model, meta, int8=False)
     print(f"wrote {args.out} ({args.out.stat().st_size / 1e6:.1f} MB)")

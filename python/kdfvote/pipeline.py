@@ -42,6 +42,10 @@ __all__ = [
     "unlike_training",
 ]
 
+#: The shifts of the extra crops of ``PoseEstimator(views=)``, as fractions of the crop's side:
+#: right, left, down, up (the network trained on crops shifted up to 15 %).
+VIEW_SHIFTS = ((0.06, 0.0), (-0.06, 0.0), (0.0, 0.06), (0.0, -0.06))
+
 #: Defaults of :func:`pose_from_fields`: a keypoint PnP uses needs this many voters and inliers.
 MIN_VOTERS = 5
 MIN_INLIERS = 3
@@ -429,6 +433,35 @@ def spread_keypoints(res: Any, scale: float) -> Any:
     )
 
 
+def _views(given: Any, meta: dict[str, Any], crop: str) -> int:
+    """How many crops an estimate reads: given, else stored with the weights, else 1."""
+    name = "views"
+    if given is None:
+        given, name = (meta.get("vote") or {}).get("views", 1), "meta['vote']['views']"
+    most = len(VIEW_SHIFTS) + 1
+    if not is_int(given):
+        raise TypeError(f"{name}: expected an integer in [1, {most}], got {type(given).__name__}")
+    if not 1 <= given <= most:
+        raise ValueError(f"{name}: expected an integer in [1, {most}], got {given!r}")
+    if given > 1 and crop == "window":
+        raise ValueError(
+            f"{name}: {given} views need a network trained on object crops; this one reads "
+            "native-scale windows (crop='window'), one view"
+        )
+    return int(given)
+
+
+def _in_crop(res: Any, A_from: Any, A_to: Any) -> Any:
+    """A vote's result moved from the pixels of crop ``A_from`` into those of ``A_to``: both
+    (2, 3) maps from the image, scale and shift only (``kdfvote.data.augment.crop_around``)."""
+    A_from, A_to = np.asarray(A_from, np.float64), np.asarray(A_to, np.float64)
+    a = np.diag(A_to[:, :2]) / np.diag(A_from[:, :2])
+    kp = (np.asarray(res.keypoints, np.float64) - A_from[:, 2]) * a + A_to[:, 2]
+    cov = res.covariance
+    cov = None if cov is None else np.asarray(cov, np.float64) * np.outer(a, a)
+    return replace(res, keypoints=kp, covariance=cov)
+
+
 def _training_view(meta: dict[str, Any]) -> tuple[tuple[int, int] | None, np.ndarray | None]:
     """``(size (H, W), K)`` of the images the network was trained on, where the metadata tells
     (``meta["camera"]``, or the toy set's scenes); None for what it does not."""
@@ -587,6 +620,13 @@ class PoseEstimator:
             where the rendered silhouette best matches the network's mask (pixels of its other
             objects may hide it), :func:`kdfvote.silhouette.fit_depth`. None: the keypoint
             pose as it is. :meth:`with_mesh` gives this estimator with another.
+        views: how many crops of the object an estimate reads (1 to 5): the crop around the box
+            and, from 2, ones shifted by 6 % of its side (:data:`VIEW_SHIFTS`). The keypoints
+            voted in each are brought into the first one's pixels and averaged
+            (:func:`kdfvote.voting.fuse.mean_vote`) before the pose; the mask the pose and the
+            silhouette fit use is the first one's. Default ``meta["vote"]["views"]`` (the
+            shipped LM-O model's, measured on real crops), else 1. Each view is one more
+            forward pass and vote. A network trained on native-scale windows reads one.
 
     Attributes:
         vote_kwargs: what each vote is called with (settled: tuned values, refinement, limit).
@@ -624,6 +664,7 @@ class PoseEstimator:
         onto_axis: bool = True,
         keypoint_scale: float | None = None,
         mesh: Any = None,
+        views: int | None = None,
         obj_id: int | None = None,
     ) -> None:
         meta = getattr(model, "checkpoint_meta", None) or {}
@@ -663,6 +704,7 @@ class PoseEstimator:
             self.field, given, meta.get("vote"), self.max_distance, bool(weighted)
         )
         self.keypoint_scale = _keypoint_scale(keypoint_scale, meta)
+        self.views = _views(views, meta, self.crop)
         self.mesh = _object_mesh(mesh)
         self._trained_on = _training_view(meta)
         self._depths = _training_depths(meta)
@@ -835,7 +877,7 @@ class PoseEstimator:
         if item["image"].ndim != 3 or item["image"].shape[2] != 3:
             raise ValueError(f"image: expected (H, W, 3) RGB, got shape {item['image'].shape}")
         h, w = item["image"].shape[:2]
-        from .data.augment import crop_around, warp_item
+        from .data.augment import warp_item
 
         if self.input_size is not None:
             if roi is None:  # a crop network sees a crop: find the object's box first
@@ -844,14 +886,7 @@ class PoseEstimator:
                     raise ValueError(NOT_FOUND)
                 roi = found.box
             self._check_view(item["image"], item["K"], roi)
-            item["bbox"] = roi
-            return crop_around(
-                item,
-                (self.input_size[1], self.input_size[0]),
-                None,
-                scale_range=(1.3, 1.3),
-                jitter=0.0,
-            )
+            return self._crops(item, roi, (self.input_size[1], self.input_size[0]))
         self._check_view(item["image"], item["K"], roi)
         s = self._scale_to_training(item["K"])
         if roi is not None:  # native scale: a window around the box, 30 % larger, mult. of 32
@@ -869,6 +904,42 @@ class PoseEstimator:
             A = np.array([[s, 0.0, 0.0], [0.0, s, 0.0]])
             return warp_item(item, A, _scaled((w, h), s))
         return item
+
+    def _crops(self, item: dict[str, Any], roi: Any, size: tuple[int, int]) -> dict[str, Any]:
+        """The crop around ``roi`` at ``size`` (W, H), 1.3x the box; with :attr:`views`, the
+        shifted ones (:data:`VIEW_SHIFTS`) as its ``"views"``."""
+        from .data.augment import crop_around
+
+        x, y, bw, bh = (float(v) for v in np.ravel(roi)[:4])
+        side = 1.3 * max(bw, bh)
+
+        def crop(dx: float, dy: float) -> dict[str, Any]:
+            box = (x + dx * side, y + dy * side, bw, bh)
+            return crop_around({**item, "bbox": box}, size, None, scale_range=(1.3, 1.3), jitter=0)
+
+        out = crop(0.0, 0.0)
+        if self.views > 1:
+            out["views"] = [crop(dx, dy) for dx, dy in VIEW_SHIFTS[: self.views - 1]]
+        return out
+
+    def _voted(self, pred: Any, index: int, item: dict[str, Any], mask: np.ndarray) -> Any:
+        """The vote on image ``index`` of ``pred``; with the item's extra views, the mean of its
+        and theirs (:func:`kdfvote.voting.fuse.mean_vote`) in this crop's pixels."""
+        res = self.vote(pred, mask, index=index)
+        views = item.get("views")
+        if not views:
+            return res
+        from .voting.fuse import mean_vote
+
+        more = self.network.predict_fields(
+            np.stack([v["image"] for v in views]), **self._net_kwargs()
+        )
+        results = [res]
+        for j, view in enumerate(views):
+            m = more.mask[j] > self.mask_threshold
+            if m.any():
+                results.append(_in_crop(self.vote(more, m, index=j), view["crop"], item["crop"]))
+        return mean_vote(results)
 
     def _scale_to_training(self, K: np.ndarray) -> float:
         """The factor that brings ``K``'s focal length to the training camera's (``rescale``),
@@ -985,7 +1056,7 @@ class PoseEstimator:
         mask = pred.mask[index] > self.mask_threshold
         if not mask.any():
             raise ValueError("image: the network found no object pixel (empty mask)")
-        res = spread_keypoints(self.vote(pred, mask, index=index), self.keypoint_scale)
+        res = spread_keypoints(self._voted(pred, index, item, mask), self.keypoint_scale)
         pose = pose_from_keypoints(
             res, item["K"], self.keypoints_3d, solver=self.solver, mask=mask, **self.pose_kwargs
         )
@@ -1015,6 +1086,13 @@ class PoseEstimator:
         silhouette of ``mesh`` (see ``mesh`` in the class docstring; None: not at all)."""
         other = copy.copy(self)
         other.mesh = _object_mesh(mesh)
+        return other
+
+    def with_views(self, views: int) -> PoseEstimator:
+        """This estimator (the same network and settings) reading ``views`` crops of the object
+        (see ``views`` in the class docstring)."""
+        other = copy.copy(self)
+        other.views = _views(views, {}, self.crop)
         return other
 
     def _check_depth(self, pose: Pose) -> None:

@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import argparse
+from typing import Any
 
 from .._usage import UsageError
 
-__all__ = ["Parser", "add_no_progress", "positive_int"]
+__all__ = ["Parser", "add_no_progress", "add_views", "positive_int", "with_views"]
 
 
 class Parser(argparse.ArgumentParser):
@@ -32,3 +33,24 @@ def positive_int(text: str) -> int:
 def add_no_progress(p: argparse.ArgumentParser) -> None:
     """``--no-progress``: no progress bar (``args.progress`` False); every long command has it."""
     p.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bar")
+
+
+def add_views(p: argparse.ArgumentParser, what: str = "") -> None:
+    """``--views N`` (``args.views``, None: the model's): ``PoseEstimator(views=)``."""
+    p.add_argument(
+        "--views",
+        type=positive_int,
+        default=None,
+        help=f"{what}crops of the object each estimate reads, their keypoints averaged (1-5; "
+        "default: the model's; PoseEstimator views)",
+    )
+
+
+def with_views(est: Any, views: int | None) -> Any:
+    """``est`` reading ``--views`` crops (None: as it is), or a usage error naming the flag."""
+    if views is None:
+        return est
+    try:
+        return est.with_views(views)
+    except ValueError as e:
+        raise UsageError(f"--views: {e}") from e

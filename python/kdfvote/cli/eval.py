@@ -20,7 +20,7 @@ import numpy as np
 
 from .._usage import UsageError
 from . import _extras
-from ._args import add_no_progress, positive_int
+from ._args import add_no_progress, add_views, positive_int, with_views
 
 # BOP images, masks, meshes and the bar (OpenCV, trimesh, tqdm: in [onnx] as in [geometry]);
 # checkpoints and --workers add torch, ONNX files onnxruntime: see _check_extras
@@ -55,6 +55,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="--fields model: fit each pose's depth to the silhouette of the object's BOP model "
         "against the network's mask (kdfvote.silhouette)",
     )
+    add_views(p, "--fields model: ")
     p.add_argument("--split", default="test")
     p.add_argument(
         "--targets",
@@ -176,6 +177,7 @@ def _models(args: argparse.Namespace, device: str) -> tuple[dict, dict]:
             kp3d[obj] = np.asarray(meta["object"]["keypoints_3d"], dtype=np.float64)
     if args.silhouette:
         estimators = {obj: est.with_mesh(_model_path(args, obj)) for obj, est in estimators.items()}
+    estimators = {obj: with_views(est, args.views) for obj, est in estimators.items()}
     return estimators, kp3d
 
 
@@ -292,6 +294,7 @@ def _settings(args, boxes, box_label, records, world, elapsed) -> dict[str, Any]
         "split": args.split,
         "checkpoints": list(args.checkpoints),
         "silhouette": bool(args.silhouette) if args.fields == "model" else None,
+        "views": args.views if args.fields == "model" else None,
         "limit": args.limit,
         "noise_sigma": args.noise_sigma if args.fields == "noisy" else None,
         "noise_outliers": args.noise_outliers if args.fields == "noisy" else None,

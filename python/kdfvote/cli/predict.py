@@ -29,7 +29,7 @@ import numpy as np
 
 from .._usage import UsageError
 from . import _extras
-from ._args import add_no_progress, positive_int
+from ._args import add_no_progress, add_views, positive_int, with_views
 from ._poses import (
     FRAME_SUFFIXES,
     VIDEO_CODECS,
@@ -76,6 +76,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="the object's mesh (.ply, .obj, in the model's units): its outline is drawn, and "
         "each pose's depth fitted to its silhouette (kdfvote.silhouette)",
     )
+    add_views(p)
     p.add_argument("--device", default="cpu")
     p.add_argument(
         "--roi",
@@ -421,6 +422,7 @@ def run(args: argparse.Namespace) -> int:
     draw = _Drawing(args, est)
     if args.mesh is not None:
         est = est.with_mesh(draw.mesh)
+    est = with_views(est, args.views)
     if args.video is not None or args.camera is not None:
         from .predict_video import run_stream
 

@@ -1,0 +1,134 @@
+"""Maintainers: how many crops (``PoseEstimator(views=)``) an LM-O model should read, chosen on
+held-out renders, never on LM-O frames.
+
+    python tools/lmo_views.py [MODEL] [--backgrounds /work/bg/test] [--n 160] [--views 1,3,5] \
+        [--json FILE]
+
+MODEL is a training checkpoint or ``lmo``, the shipped model (the default). The renders are the
+model's own training recipe (read from its checkpoint, as ``tools/lmo_probe.py`` draws them)
+over photographs it did not train over, each drawn on a canvas twice as wide as a training crop
+(the object's box 2.6x, not 1.1-1.5x), so that the estimator cuts its crops out of a larger
+image as it does out of a camera frame. Each render is posed from its object's box (the visible
+one) with every count of ``--views``, the silhouette fit included (the BOP models under
+``--root``). Printed and written: per count, the median keypoint error (px of the canvas, the
+keypoints as the pose used them), the ADD(-S) share (10 % of the diameter; ADD-S for the eggbox
+and the glue) and the seconds per estimate. The count stored with the weights is
+``tools/ship_lmo.py --views N``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+import time
+import warnings
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+CANVAS = 256  # px: twice the shipped model's 128 px input
+SYMMETRIC = (10, 11)  # eggbox, glue: ADD-S, as kdfvote eval scores LM-O
+
+
+def renders(config: dict, root: Path, backgrounds: Path, n: int):
+    """The recipe's held-out renders on the wide canvas (seed 999, as the probe's)."""
+    from kdfvote.training import TrainConfig
+    from kdfvote.training.mesh_source import mesh_source
+
+    recipe = {**config, "dataset_size": n, "seed": 999, "pretrained": None, "resume": None}
+    recipe["meshes"] = [str(root / "models" / Path(m).name) for m in config["meshes"]]
+    recipe["backgrounds"] = str(backgrounds)
+    crops = mesh_source(TrainConfig.from_dict(recipe).validate())
+    crops.size, crops.scale_range, crops.crop_jitter = CANVAS, (2.6, 2.6), 0.0
+    return crops
+
+
+def measure(estimators, crops, counts: list[int], root: Path) -> dict[str, Any]:
+    from tqdm import tqdm
+
+    from kdfvote.data.mesh import load_mesh
+    from kdfvote.evaluation.metrics import add_s
+
+    meshes = {i: load_mesh(root / "models" / f"obj_{i:06d}.ply") for i in estimators}
+    points = {i: m.vertices[:: max(1, len(m.vertices) // 2000)] for i, m in meshes.items()}
+    rows: dict[int, list[dict[str, float]]] = {v: [] for v in counts}
+    for i in tqdm(range(len(crops)), desc="held-out renders", unit="render"):
+        item = crops[i]
+        o = int(item["obj_id"])
+        for v in counts:
+            est = estimators[o].with_mesh(meshes[o]).with_views(v)
+            start = time.perf_counter()
+            try:
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")
+                    pose = est.estimate(item["image"], item["K"], roi=item["bbox"])
+            except ValueError:
+                rows[v].append({"obj_id": o, "error": np.inf, "add": 0.0, "s": np.nan})
+                continue
+            s = time.perf_counter() - start
+            e = np.hypot(*(pose.keypoints_2d - item["keypoints_2d"]).T)
+            e = e[np.isfinite(e)]
+            dist = add_s(pose.R, pose.t, item["R"], item["t"], points[o], symmetric=o in SYMMETRIC)
+            good = float(dist) < 0.1 * meshes[o].diameter
+            err = float(np.median(e)) if e.size else np.inf
+            rows[v].append({"obj_id": o, "error": err, "add": float(good), "s": s})
+    return {
+        str(v): {
+            "n": len(r),
+            "median_px": float(np.median([x["error"] for x in r])),
+            "add_s": float(100 * np.mean([x["add"] for x in r])),
+            "seconds": float(np.nanmedian([x["s"] for x in r])),
+        }
+        for v, r in rows.items()
+    }
+
+
+def main(argv=None) -> int:
+    data = ROOT.parent / "shared" / "data"
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("model", nargs="?", default="lmo", help="a checkpoint, or lmo (the shipped)")
+    p.add_argument("--root", type=Path, default=data / "lmo", help="the folder of models/")
+    p.add_argument("--backgrounds", type=Path, required=True, help="held-out photographs")
+    p.add_argument("--n", type=int, default=160, help="renders")
+    p.add_argument("--views", default="1,3,5", help="the counts to compare, e.g. 1,3,5")
+    p.add_argument("--json", type=Path, default=None)
+    a = p.parse_args(argv)
+    try:
+        counts = sorted({int(v) for v in a.views.split(",")})
+    except ValueError:
+        p.error(f"--views: expected counts such as 1,3,5, got {a.views!r}")
+    if a.n < 8:
+        p.error(f"--n: expected at least 8 renders, got {a.n}")
+    if not a.backgrounds.is_dir():
+        p.error(f"--backgrounds: no such folder: {a.backgrounds}")
+    sys.path.insert(0, str(ROOT / "tools"))
+    from lmo_probe import load
+
+    estimators, config = load(a.model)
+    for v in counts:  # a bad count before any render
+        try:
+            estimators[next(iter(estimators))].with_views(v)
+        except (TypeError, ValueError) as e:
+            p.error(f"--views: {e}")
+    out = {"model": a.model, "n": a.n, "canvas": CANVAS, "backgrounds": str(a.backgrounds)}
+    out["views"] = measure(estimators, renders(config, a.root, a.backgrounds, a.n), counts, a.root)
+    print("| views | median keypoint error | ADD(-S) | s per estimate |\n|--:|--:|--:|--:|")
+    for v, s in out["views"].items():
+        print(f"| {v} | {s['median_px']:.2f} px | {s['add_s']:.1f} % | {s['seconds']:.2f} |")
+    if a.json is not None:
+        a.json.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=a.json.parent, suffix=".tmp")
+        with os.fdopen(fd, "w") as f:
+            json.dump(out, f, indent=1)
+        os.replace(tmp, a.json)
+        print(f"wrote {a.json}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
