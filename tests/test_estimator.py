@@ -308,3 +308,29 @@ def test_views_default_to_the_weights_and_are_checked(item):
         PoseEstimator(net)
     with pytest.raises(ValueError, match="views: 2 views need a network trained on object crops"):
         PoseEstimator(_fake_network(item), views=2)  # native-scale windows: one view
+
+
+def test_views_average_the_masks_the_silhouette_fit_compares_with(item):
+    """The fit's mask is the views' mean probability, each view resampled into the first
+    crop's pixels: the disk every crop shows, seen by two crops 7.68 px apart, is where both put
+    it (bilinear, so within a pixel of it)."""
+    from kdfvote.pipeline import VIEW_SHIFTS
+
+    roi = tuple(float(v) for v in item["bbox"])
+    net = _crop_network(item, roi)
+    est = PoseEstimator(net, views=2, seed=0)
+    view = est._prepare(item["image"], item["K"], roi)
+    assert len(view["views"]) == 1
+    pred = net.predict_fields(view["image"])
+    mask = pred.mask[0] > 0.5
+    _, fit_mask, others = est._read(pred, 0, view, mask)
+    assert others is None  # a network of one object
+    shift = VIEW_SHIFTS[0][0] * 128  # px of the crop: the view looks further right
+    assert 7 < shift < 8
+    right = lambda m, n: np.pad(m, ((0, 0), (n, 0)))[:, :128]  # noqa: E731
+    assert not (fit_mask & ~(mask & right(mask, 7))).any()
+    assert not ((mask & right(mask, 8)) & ~fit_mask).any()
+    assert fit_mask.sum() < mask.sum()
+    single = PoseEstimator(net, seed=0)
+    _, plain_mask, _ = single._read(pred, 0, single._prepare(item["image"], item["K"], roi), mask)
+    assert plain_mask is mask  # one view: the mask as it is

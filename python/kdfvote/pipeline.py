@@ -462,6 +462,27 @@ def _in_crop(res: Any, A_from: Any, A_to: Any) -> Any:
     return replace(res, keypoints=kp, covariance=cov)
 
 
+def _map_in_crop(values: Any, A_from: Any, A_to: Any) -> np.ndarray:
+    """An (H, W) map of crop ``A_from`` resampled into the pixels of crop ``A_to`` (bilinear;
+    NaN where ``A_from`` does not see): see :func:`_in_crop`."""
+    import cv2
+
+    A_from, A_to = np.asarray(A_from, np.float64), np.asarray(A_to, np.float64)
+    a = np.diag(A_from[:, :2]) / np.diag(A_to[:, :2])
+    M = np.array([[a[0], 0.0, A_from[0, 2] - a[0] * A_to[0, 2]],
+                  [0.0, a[1], A_from[1, 2] - a[1] * A_to[1, 2]]])  # fmt: skip
+    v = np.asarray(values, np.float32)
+    flags = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP  # M maps A_to's pixels to A_from's
+    return cv2.warpAffine(v, M, v.shape[::-1], flags=flags, borderValue=float("nan"))
+
+
+def _mean_map(maps: list[np.ndarray]) -> np.ndarray:
+    """The pixelwise mean of maps over those that see each pixel (the first sees them all)."""
+    stack = np.stack(maps)
+    seen = np.isfinite(stack)
+    return np.where(seen, stack, 0.0).sum(axis=0) / np.maximum(seen.sum(axis=0), 1)
+
+
 def _training_view(meta: dict[str, Any]) -> tuple[tuple[int, int] | None, np.ndarray | None]:
     """``(size (H, W), K)`` of the images the network was trained on, where the metadata tells
     (``meta["camera"]``, or the toy set's scenes); None for what it does not."""
@@ -623,10 +644,10 @@ class PoseEstimator:
         views: how many crops of the object an estimate reads (1 to 5): the crop around the box
             and, from 2, ones shifted by 6 % of its side (:data:`VIEW_SHIFTS`). The keypoints
             voted in each are brought into the first one's pixels and averaged
-            (:func:`kdfvote.voting.fuse.mean_vote`) before the pose; the mask the pose and the
-            silhouette fit use is the first one's. Default ``meta["vote"]["views"]`` (the
-            shipped LM-O model's, measured on real crops), else 1. Each view is one more
-            forward pass and vote. A network trained on native-scale windows reads one.
+            (:func:`kdfvote.voting.fuse.mean_vote`) before the pose, and the silhouette fit
+            compares with their mean mask. Default ``meta["vote"]["views"]`` (the shipped
+            LM-O model's, chosen on held-out renders: ``tools/lmo_views.py``), else 1. Each
+            view is one more forward pass and vote. A network trained on native-scale windows reads one.
 
     Attributes:
         vote_kwargs: what each vote is called with (settled: tuned values, refinement, limit).
@@ -922,24 +943,35 @@ class PoseEstimator:
             out["views"] = [crop(dx, dy) for dx, dy in VIEW_SHIFTS[: self.views - 1]]
         return out
 
-    def _voted(self, pred: Any, index: int, item: dict[str, Any], mask: np.ndarray) -> Any:
-        """The vote on image ``index`` of ``pred``; with the item's extra views, the mean of its
-        and theirs (:func:`kdfvote.voting.fuse.mean_vote`) in this crop's pixels."""
+    def _read(self, pred: Any, index: int, item: dict[str, Any], mask: np.ndarray) -> tuple:
+        """The vote on image ``index`` of ``pred`` and the mask and other objects' pixels
+        (None: a network of one object) the silhouette fit compares with. With the item's
+        extra views, each is the mean of this crop's and theirs in this crop's pixels: the
+        keypoints by :func:`kdfvote.voting.fuse.mean_vote`, the probabilities pixel by pixel
+        over the views that see the pixel."""
         res = self.vote(pred, mask, index=index)
+        others = getattr(pred, "others", None)
+        others = None if others is None else np.asarray(others[index], np.float32)
         views = item.get("views")
         if not views:
-            return res
+            return res, mask, None if others is None else others > 0.5
         from .voting.fuse import mean_vote
 
         more = self.network.predict_fields(
             np.stack([v["image"] for v in views]), **self._net_kwargs()
         )
         results = [res]
+        masks = [np.asarray(pred.mask[index], np.float32)]
+        hidden = None if others is None else [others]
         for j, view in enumerate(views):
             m = more.mask[j] > self.mask_threshold
             if m.any():
                 results.append(_in_crop(self.vote(more, m, index=j), view["crop"], item["crop"]))
-        return mean_vote(results)
+            masks.append(_map_in_crop(more.mask[j], view["crop"], item["crop"]))
+            if hidden is not None:
+                hidden.append(_map_in_crop(more.others[j], view["crop"], item["crop"]))
+        fit_mask = _mean_map(masks) > self.mask_threshold
+        return mean_vote(results), fit_mask, None if hidden is None else _mean_map(hidden) > 0.5
 
     def _scale_to_training(self, K: np.ndarray) -> float:
         """The factor that brings ``K``'s focal length to the training camera's (``rescale``),
@@ -1056,12 +1088,17 @@ class PoseEstimator:
         mask = pred.mask[index] > self.mask_threshold
         if not mask.any():
             raise ValueError("image: the network found no object pixel (empty mask)")
-        res = spread_keypoints(self._voted(pred, index, item, mask), self.keypoint_scale)
+        res, fit_mask, others = self._read(pred, index, item, mask)
         pose = pose_from_keypoints(
-            res, item["K"], self.keypoints_3d, solver=self.solver, mask=mask, **self.pose_kwargs
+            spread_keypoints(res, self.keypoint_scale),
+            item["K"],
+            self.keypoints_3d,
+            solver=self.solver,
+            mask=mask,
+            **self.pose_kwargs,
         )
         if self.mesh is not None:
-            pose = self._fit_depth(pose, pred, index, item["K"], mask)
+            pose = self._fit_depth(pose, item["K"], fit_mask, others)
         self._check_depth(pose)
         if "crop" in item:
             A = np.asarray(item["crop"], dtype=np.float64)
@@ -1069,12 +1106,10 @@ class PoseEstimator:
             pose = replace(pose, keypoints_2d=kp)
         return pose
 
-    def _fit_depth(self, pose: Pose, pred: Any, index: int, K: Any, mask: np.ndarray) -> Pose:
+    def _fit_depth(self, pose: Pose, K: Any, mask: np.ndarray, others: Any) -> Pose:
         """The pose with its depth fitted to the mask's outline (:attr:`mesh`)."""
         from .silhouette import fit_depth
 
-        others = getattr(pred, "others", None)
-        others = None if others is None else np.asarray(others[index]) > 0.5
         fit = fit_depth(self.mesh, pose.R, pose.t, K, mask, others, num_threads=self._threads())
         return replace(pose, t=pose.t * fit.scale, silhouette_iou=fit.iou)
 
