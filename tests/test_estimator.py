@@ -334,3 +334,29 @@ def test_views_average_the_masks_the_silhouette_fit_compares_with(item):
     single = PoseEstimator(net, seed=0)
     _, plain_mask, _ = single._read(pred, 0, single._prepare(item["image"], item["K"], roi), mask)
     assert plain_mask is mask  # one view: the mask as it is
+
+
+def test_views_that_miss_the_object_leave_the_fit_its_first_crop(item):
+    """Where the views' mean mask is empty (the object a sliver only the first crop sees), the
+    silhouette fit compares with the first crop's mask: an estimate, not an error."""
+    from kdfvote.data.toy import swab_mesh
+
+    roi = tuple(float(v) for v in item["bbox"])
+    net = _crop_network(item, roi)
+    seen = net.predict_fields
+
+    def only_the_first(images, r=None, *, bf16=None):
+        pred = seen(images, r, bf16=bf16)
+        if np.ndim(images) == 3:  # the first crop: a faint mask; the other views: nothing
+            return Prediction(pred.distances, 0.6 * pred.mask, None)
+        return Prediction(pred.distances, 0.0 * pred.mask, None)
+
+    net.predict_fields = only_the_first
+    est = PoseEstimator(net, views=5, seed=0, onto_axis=False)
+    view = est._prepare(item["image"], item["K"], roi)
+    pred = net.predict_fields(view["image"])
+    mask = pred.mask[0] > 0.5
+    _, fit_mask, _ = est._read(pred, 0, view, mask)
+    assert fit_mask is mask
+    pose = est.with_mesh(swab_mesh()).estimate(item["image"], item["K"], roi=roi)
+    assert pose.silhouette_iou is not None

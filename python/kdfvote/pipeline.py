@@ -971,6 +971,8 @@ class PoseEstimator:
             if hidden is not None:
                 hidden.append(_map_in_crop(more.others[j], view["crop"], item["crop"]))
         fit_mask = _mean_map(masks) > self.mask_threshold
+        if not fit_mask.any():  # a sliver the other views do not see: fit to this crop's own
+            fit_mask = mask
         return mean_vote(results), fit_mask, None if hidden is None else _mean_map(hidden) > 0.5
 
     def _scale_to_training(self, K: np.ndarray) -> float:
