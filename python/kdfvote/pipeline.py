@@ -647,7 +647,8 @@ class PoseEstimator:
             (:func:`kdfvote.voting.fuse.mean_vote`) before the pose, and the silhouette fit
             compares with their mean mask. Default ``meta["vote"]["views"]`` (the shipped
             LM-O model's, chosen on held-out renders: ``tools/lmo_views.py``), else 1. Each
-            view is one more forward pass and vote. A network trained on native-scale windows reads one.
+            view is one more forward pass and vote. A network trained on native-scale windows
+            reads one.
 
     Attributes:
         vote_kwargs: what each vote is called with (settled: tuned values, refinement, limit).
