@@ -80,12 +80,13 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     if args.targets < 1 or args.repeats < 1:
         ap.error("--targets, --repeats: expected at least 1")
-    if not 1 <= args.views <= 5:
-        ap.error(f"--views: expected a count in 1-5, got {args.views}")
 
     from kdfvote import viz
     from kdfvote.data.bop import BOPDataset
-    from kdfvote.pipeline import PoseEstimator
+    from kdfvote.pipeline import VIEW_SHIFTS, PoseEstimator
+
+    if not 1 <= args.views <= len(VIEW_SHIFTS) + 1:
+        ap.error(f"--views: expected a count in 1-{len(VIEW_SHIFTS) + 1}, got {args.views}")
 
     bop = BOPDataset(args.data / "lmo", split="test", targets="test_targets_bop19.json")
     base = PoseEstimator.pretrained("lmo", obj_id=bop.obj_ids[0], num_threads=args.threads)

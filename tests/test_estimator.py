@@ -314,11 +314,12 @@ def test_views_average_the_masks_the_silhouette_fit_compares_with(item):
     """The fit's mask is the views' mean probability, each view resampled into the first
     crop's pixels: the disk every crop shows, seen by two crops 7.68 px apart, is where both put
     it (bilinear, so within a pixel of it)."""
+    from kdfvote.data.toy import swab_mesh
     from kdfvote.pipeline import VIEW_SHIFTS
 
     roi = tuple(float(v) for v in item["bbox"])
     net = _crop_network(item, roi)
-    est = PoseEstimator(net, views=2, seed=0)
+    est = PoseEstimator(net, views=2, seed=0, mesh=swab_mesh())  # the masks are the fit's
     view = est._prepare(item["image"], item["K"], roi)
     assert len(view["views"]) == 1
     pred = net.predict_fields(view["image"])
@@ -331,7 +332,7 @@ def test_views_average_the_masks_the_silhouette_fit_compares_with(item):
     assert not (fit_mask & ~(mask & right(mask, 7))).any()
     assert not ((mask & right(mask, 8)) & ~fit_mask).any()
     assert fit_mask.sum() < mask.sum()
-    single = PoseEstimator(net, seed=0)
+    single = PoseEstimator(net, seed=0, mesh=swab_mesh())
     _, plain_mask, _ = single._read(pred, 0, single._prepare(item["image"], item["K"], roi), mask)
     assert plain_mask is mask  # one view: the mask as it is
 
@@ -352,11 +353,11 @@ def test_views_that_miss_the_object_leave_the_fit_its_first_crop(item):
         return Prediction(pred.distances, 0.0 * pred.mask, None)
 
     net.predict_fields = only_the_first
-    est = PoseEstimator(net, views=5, seed=0, onto_axis=False)
+    est = PoseEstimator(net, views=5, seed=0, onto_axis=False, mesh=swab_mesh())
     view = est._prepare(item["image"], item["K"], roi)
     pred = net.predict_fields(view["image"])
     mask = pred.mask[0] > 0.5
     _, fit_mask, _ = est._read(pred, 0, view, mask)
     assert fit_mask is mask
-    pose = est.with_mesh(swab_mesh()).estimate(item["image"], item["K"], roi=roi)
+    pose = est.estimate(item["image"], item["K"], roi=roi)
     assert pose.silhouette_iou is not None

@@ -19,8 +19,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import tempfile
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -120,11 +118,9 @@ def main(argv=None) -> int:
             f"| {name} | {m['add_s_accuracy']:.1f} | {m['proj_accuracy']:.1f} | "
             f"{m['depth_error']:+.1f} % |"
         )
-    a.json.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=a.json.parent, suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        json.dump(results, f, indent=1)
-    os.replace(tmp, a.json)
+    from kdfvote._io import atomic_write
+
+    atomic_write(a.json, json.dumps(results, indent=1))
     print(f"wrote {a.json}")
     return 0
 

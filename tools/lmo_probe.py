@@ -29,8 +29,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -210,11 +208,9 @@ def main(argv=None) -> int:
         out["real"] = summary(real(estimators, a.root, a.every))
     print(table(out))
     if a.json is not None:
-        a.json.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=a.json.parent, suffix=".tmp")
-        with os.fdopen(fd, "w") as f:
-            json.dump(out, f, indent=1)
-        os.replace(tmp, a.json)
+        from kdfvote._io import atomic_write
+
+        atomic_write(a.json, json.dumps(out, indent=1))
         print(f"wrote {a.json}")
     return 0
 

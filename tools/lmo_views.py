@@ -20,9 +20,7 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
-import tempfile
 import time
 import warnings
 from pathlib import Path
@@ -121,11 +119,9 @@ def main(argv=None) -> int:
     for v, s in out["views"].items():
         print(f"| {v} | {s['median_px']:.2f} px | {s['add_s']:.1f} % | {s['seconds']:.2f} |")
     if a.json is not None:
-        a.json.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=a.json.parent, suffix=".tmp")
-        with os.fdopen(fd, "w") as f:
-            json.dump(out, f, indent=1)
-        os.replace(tmp, a.json)
+        from kdfvote._io import atomic_write
+
+        atomic_write(a.json, json.dumps(out, indent=1))
         print(f"wrote {a.json}")
     return 0
 

@@ -183,8 +183,10 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     if args.keypoint_scale is not None and not args.keypoint_scale.is_dir():
         p.error(f"--keypoint-scale: no such folder: {args.keypoint_scale}")
-    if args.views is not None and not 1 <= args.views <= 5:
-        p.error(f"--views: expected a count in 1-5, got {args.views}")
+    from kdfvote.pipeline import VIEW_SHIFTS
+
+    if args.views is not None and not 1 <= args.views <= len(VIEW_SHIFTS) + 1:
+        p.error(f"--views: expected a count in 1-{len(VIEW_SHIFTS) + 1}, got {args.views}")
     if args.scale_crops < 8:
         p.error(f"--scale-crops: expected at least 8 renders, got {args.scale_crops}")
     earlier = earlier_facts(args.continues)

@@ -476,9 +476,12 @@ def _map_in_crop(values: Any, A_from: Any, A_to: Any) -> np.ndarray:
     return cv2.warpAffine(v, M, v.shape[::-1], flags=flags, borderValue=float("nan"))
 
 
-def _mean_map(maps: list[np.ndarray]) -> np.ndarray:
-    """The pixelwise mean of maps over those that see each pixel (the first sees them all)."""
-    stack = np.stack(maps)
+def _mean_in_crop(first: Any, maps: Any, crops: list, A_to: Any) -> np.ndarray:
+    """The pixelwise mean of ``first``, an (H, W) map in crop ``A_to``'s pixels, and ``maps``,
+    those of ``crops`` resampled into them, over the maps that see each pixel (``first`` sees
+    them all)."""
+    moved = [_map_in_crop(m, c, A_to) for m, c in zip(maps, crops, strict=True)]
+    stack = np.stack([np.asarray(first, np.float32), *moved])
     seen = np.isfinite(stack)
     return np.where(seen, stack, 0.0).sum(axis=0) / np.maximum(seen.sum(axis=0), 1)
 
@@ -945,36 +948,40 @@ class PoseEstimator:
         return out
 
     def _read(self, pred: Any, index: int, item: dict[str, Any], mask: np.ndarray) -> tuple:
-        """The vote on image ``index`` of ``pred`` and the mask and other objects' pixels
-        (None: a network of one object) the silhouette fit compares with. With the item's
-        extra views, each is the mean of this crop's and theirs in this crop's pixels: the
-        keypoints by :func:`kdfvote.voting.fuse.mean_vote`, the probabilities pixel by pixel
-        over the views that see the pixel."""
+        """The vote on image ``index`` of ``pred`` and, for the silhouette fit (:attr:`mesh`),
+        the mask and other objects' pixels it compares with (None: a network of one object, or
+        no fit). With the item's extra views, each is the mean of this crop's and theirs in this
+        crop's pixels: the keypoints by :func:`kdfvote.voting.fuse.mean_vote`, the
+        probabilities pixel by pixel over the views that see the pixel."""
         res = self.vote(pred, mask, index=index)
-        others = getattr(pred, "others", None)
-        others = None if others is None else np.asarray(others[index], np.float32)
         views = item.get("views")
-        if not views:
-            return res, mask, None if others is None else others > 0.5
-        from .voting.fuse import mean_vote
+        if views:
+            from .voting.fuse import mean_vote
 
-        more = self.network.predict_fields(
-            np.stack([v["image"] for v in views]), **self._net_kwargs()
-        )
-        results = [res]
-        masks = [np.asarray(pred.mask[index], np.float32)]
-        hidden = None if others is None else [others]
-        for j, view in enumerate(views):
-            m = more.mask[j] > self.mask_threshold
-            if m.any():
-                results.append(_in_crop(self.vote(more, m, index=j), view["crop"], item["crop"]))
-            masks.append(_map_in_crop(more.mask[j], view["crop"], item["crop"]))
-            if hidden is not None:
-                hidden.append(_map_in_crop(more.others[j], view["crop"], item["crop"]))
-        fit_mask = _mean_map(masks) > self.mask_threshold
+            more = self.network.predict_fields(
+                np.stack([v["image"] for v in views]), **self._net_kwargs()
+            )
+            results = [res]
+            for j, view in enumerate(views):
+                m = more.mask[j] > self.mask_threshold
+                if m.any():
+                    results.append(
+                        _in_crop(self.vote(more, m, index=j), view["crop"], item["crop"])
+                    )
+            res = mean_vote(results)
+        others = getattr(pred, "others", None)
+        if self.mesh is None:  # no silhouette fit: nothing compares with the masks
+            return res, mask, None
+        if not views:
+            return res, mask, None if others is None else np.asarray(others[index]) > 0.5
+        crops = [v["crop"] for v in views]
+        fit_mask = _mean_in_crop(pred.mask[index], more.mask, crops, item["crop"])
+        fit_mask = fit_mask > self.mask_threshold
         if not fit_mask.any():  # a sliver the other views do not see: fit to this crop's own
             fit_mask = mask
-        return mean_vote(results), fit_mask, None if hidden is None else _mean_map(hidden) > 0.5
+        if others is not None:
+            others = _mean_in_crop(others[index], more.others, crops, item["crop"]) > 0.5
+        return res, fit_mask, others
 
     def _scale_to_training(self, K: np.ndarray) -> float:
         """The factor that brings ``K``'s focal length to the training camera's (``rescale``),
