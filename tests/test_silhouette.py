@@ -1,5 +1,6 @@
-"""kdfvote.silhouette.fit_depth: the depth at which an object's silhouette matches a mask, with
-pixels of other objects allowed to hide it; PoseEstimator(mesh=...) fits each pose's depth so."""
+"""kdfvote.silhouette: fit_depth, the depth at which an object's silhouette matches a mask, and
+fit_pose, the whole pose, with pixels of other objects allowed to hide it; PoseEstimator(mesh=...)
+fits each pose so (silhouette_fit "depth" or "pose")."""
 
 from __future__ import annotations
 
@@ -9,7 +10,7 @@ import pytest
 from kdfvote.data.mesh import Mesh
 from kdfvote.data.render import render
 from kdfvote.geometry import random_rotation
-from kdfvote.silhouette import DEPTH_SEARCH, fit_depth
+from kdfvote.silhouette import DEPTH_SEARCH, fit_depth, fit_pose
 
 K = np.array([[600.0, 0.0, 63.5], [0.0, 600.0, 63.5], [0.0, 0.0, 1.0]])
 R = random_rotation(np.random.default_rng(11))
@@ -109,3 +110,106 @@ def test_the_estimator_fits_the_depth_to_its_mask():
     np.testing.assert_allclose(pose.t / pose.t[2], plain.t / plain.t[2])  # along its ray
     with pytest.raises(TypeError, match="mesh: expected"):
         PoseEstimator(_fake_network(item), mesh=3)
+
+
+def _turned(axis, degrees) -> np.ndarray:
+    import cv2
+
+    v = np.zeros(3)
+    v[axis] = np.radians(degrees)
+    return cv2.Rodrigues(v)[0]
+
+
+def _angle(Ra, Rb) -> float:
+    c = (np.trace(Ra.T @ Rb) - 1) / 2
+    return float(np.degrees(np.arccos(np.clip(c, -1, 1))))
+
+
+def _origin_px(t) -> np.ndarray:
+    uvw = K @ t
+    return uvw[:2] / uvw[2]
+
+
+@pytest.mark.parametrize(
+    ("axis", "degrees", "shift", "depth"),
+    [(0, 6.0, (2.5, -1.5), 1.04), (1, -5.0, (-3.0, 0.0), 0.97), (2, 8.0, (0.0, 2.0), 1.0)],
+)
+def test_the_pose_comes_back(box, truth, axis, degrees, shift, depth):
+    """Turned, shifted in the image and moved in depth, the pose comes back to the truth's:
+    the depth fit alone can correct neither the turn nor the shift."""
+    R0 = _turned(axis, degrees) @ R
+    uv = _origin_px(T) + shift
+    t0 = T[2] * depth * np.linalg.solve(K, (*uv, 1.0))
+    fit = fit_pose(box, R0, t0, K, truth)
+    assert _angle(fit.R, R) < 1.0, fit
+    assert np.abs(_origin_px(fit.t) - _origin_px(T)).max() < 0.3, fit
+    assert abs(fit.t[2] / T[2] - 1) < 0.005, fit
+    assert fit.iou > 0.98 and fit.iou > fit.iou_before and fit.moves > 0
+    depth_only = fit_depth(box, R0, t0, K, truth)
+    assert depth_only.iou < fit.iou - 0.05
+
+
+def test_the_right_pose_stays(box, truth):
+    fit = fit_pose(box, R, T, K, truth)
+    assert fit.moves == 0 and fit.iou == fit.iou_before > 0.99
+    np.testing.assert_array_equal(fit.R, R)
+    np.testing.assert_allclose(fit.t, T, rtol=1e-12)
+
+
+def test_the_pose_fit_may_be_hidden(box, truth):
+    """The left half hidden by another object: told so, the fit comes back to the truth; not
+    told, it gives up the hidden half's match."""
+    hidden = np.zeros_like(truth)
+    hidden[:, :64] = True
+    seen = truth & ~hidden
+    R0 = _turned(1, 5.0) @ R
+    told = fit_pose(box, R0, T * 1.03, K, seen, hidden)
+    assert _angle(told.R, R) < 1.5 and abs(told.t[2] / T[2] - 1) < 0.01, told
+    assert told.iou > 0.97
+    blind = fit_pose(box, R0, T * 1.03, K, seen)
+    assert blind.iou < told.iou - 0.1
+
+
+def test_bad_input_to_the_pose_fit_is_named(box, truth):
+    with pytest.raises(ValueError, match="mask: no object pixel"):
+        fit_pose(box, R, T, K, np.zeros_like(truth))
+    with pytest.raises(ValueError, match="others: expected the mask's shape"):
+        fit_pose(box, R, T, K, truth, np.zeros((10, 10), bool))
+    with pytest.raises(ValueError, match="t: expected"):
+        fit_pose(box, R, np.array([0.0, 0.0, np.nan]), K, truth)
+    with pytest.raises(TypeError, match="mesh: expected"):
+        fit_pose(None, R, T, K, truth)
+
+
+def test_the_estimator_fits_the_whole_pose():
+    """silhouette_fit="pose": the estimator's pose is fit_pose's from the keypoint pose against
+    its mask, and matches the mask at least as well as the depth fit's; the setting comes from
+    the weights' metadata, and a bad one is named."""
+    pytest.importorskip("torch")
+    from test_estimator import _fake_network
+
+    from kdfvote.data.toy import SwabDataset, swab_mesh
+    from kdfvote.pipeline import PoseEstimator
+
+    item = SwabDataset(1, seed=8080)[0]
+    est = PoseEstimator(_fake_network(item), mesh=swab_mesh(), keypoint_scale=1.08)
+    assert est.silhouette_fit == "depth"
+    whole = est.with_silhouette_fit("pose")
+    assert est.silhouette_fit == "depth" and whole.silhouette_fit == "pose"
+    plain = est.with_mesh(None).estimate(item["image"], item["K"])
+    depth = est.estimate(item["image"], item["K"])
+    pose = whole.estimate(item["image"], item["K"])
+    pred, seen = whole.predict(item["image"], item["K"])
+    want = fit_pose(swab_mesh(), plain.R, plain.t, seen["K"], pred.mask[0] > 0.5)
+    assert want.moves > 0
+    np.testing.assert_allclose(pose.R, want.R, atol=1e-12)
+    np.testing.assert_allclose(pose.t, want.t, rtol=1e-12)
+    assert pose.silhouette_iou == want.iou >= depth.silhouette_iou > 0.9
+    net = _fake_network(item)
+    net.checkpoint_meta = {**(getattr(net, "checkpoint_meta", None) or {}),
+                           "vote": {"silhouette_fit": "pose"}}  # fmt: skip
+    assert PoseEstimator(net).silhouette_fit == "pose"
+    with pytest.raises(ValueError, match="silhouette_fit: expected one of"):
+        PoseEstimator(_fake_network(item), silhouette_fit="rotation")
+    with pytest.raises(ValueError, match="silhouette_fit: expected one of"):
+        est.with_silhouette_fit("all")

@@ -29,6 +29,7 @@ RUNTIMES = ("auto", "torch", "onnxruntime")
 
 __all__ = [
     "DEPTH_FACTOR",
+    "SILHOUETTE_FITS",
     "VOTE_SETTINGS",
     "Pose",
     "PoseEstimator",
@@ -71,8 +72,8 @@ class Pose:
             to drop poses (docs/pipeline.md); ``kdfvote eval`` and ``predict`` write it as the
             BOP CSV's score.
         silhouette_iou: with the estimator's ``mesh``, the IoU of the object's silhouette at
-            the pose with the network's mask, after the depth fit (:mod:`kdfvote.silhouette`);
-            None without a mesh.
+            the pose with the network's mask, after the silhouette fit
+            (:mod:`kdfvote.silhouette`); None without a mesh.
     """
 
     R: np.ndarray
@@ -451,6 +452,21 @@ def _views(given: Any, meta: dict[str, Any], crop: str) -> int:
     return int(given)
 
 
+#: What ``PoseEstimator(silhouette_fit=)`` fits to the mask's outline, given a mesh.
+SILHOUETTE_FITS = ("depth", "pose")
+
+
+def _silhouette_fit(given: Any, meta: dict[str, Any]) -> str:
+    """What the silhouette fit moves: given, else stored with the weights, else the depth."""
+    name = "silhouette_fit"
+    if given is None:
+        name = "meta['vote']['silhouette_fit']"
+        given = (meta.get("vote") or {}).get("silhouette_fit", "depth")
+    if given not in SILHOUETTE_FITS:
+        raise ValueError(f"{name}: expected one of {SILHOUETTE_FITS}, got {given!r}")
+    return str(given)
+
+
 def _in_crop(res: Any, A_from: Any, A_to: Any) -> Any:
     """A vote's result moved from the pixels of crop ``A_from`` into those of ``A_to``: both
     (2, 3) maps from the image, scale and shift only (``kdfvote.data.augment.crop_around``)."""
@@ -640,10 +656,15 @@ class PoseEstimator:
             (``meta["vote"]["keypoint_scale"]``, ``tools/ship_lmo.py --keypoint-scale``) and is the
             default, else 1.
         mesh: the object's mesh (a :class:`kdfvote.data.mesh.Mesh` or a PLY / OBJ path, in the
-            keypoints' units): with it, each pose's depth is moved along its line of sight to
-            where the rendered silhouette best matches the network's mask (pixels of its other
-            objects may hide it), :func:`kdfvote.silhouette.fit_depth`. None: the keypoint
-            pose as it is. :meth:`with_mesh` gives this estimator with another.
+            keypoints' units): with it, each pose is moved to where the rendered silhouette
+            best matches the network's mask (pixels of its other objects may hide it), as
+            ``silhouette_fit`` says. None: the keypoint pose as it is. :meth:`with_mesh` gives
+            this estimator with another.
+        silhouette_fit: what that fit moves: ``"depth"``, along the line of sight only
+            (:func:`kdfvote.silhouette.fit_depth`, 32 renders), or ``"pose"``, the depth and
+            then all six degrees of freedom (:func:`kdfvote.silhouette.fit_pose`, up to 512
+            renders). Default ``meta["vote"]["silhouette_fit"]`` (the shipped LM-O model's,
+            chosen on held-out renders: ``tools/lmo_views.py``), else ``"depth"``.
         views: how many crops of the object an estimate reads (1 to 5): the crop around the box
             and, from 2, ones shifted by 6 % of its side (:data:`VIEW_SHIFTS`). The keypoints
             voted in each are brought into the first one's pixels and averaged
@@ -690,6 +711,7 @@ class PoseEstimator:
         keypoint_scale: float | None = None,
         mesh: Any = None,
         views: int | None = None,
+        silhouette_fit: str | None = None,
         obj_id: int | None = None,
     ) -> None:
         meta = getattr(model, "checkpoint_meta", None) or {}
@@ -731,6 +753,7 @@ class PoseEstimator:
         self.keypoint_scale = _keypoint_scale(keypoint_scale, meta)
         self.views = _views(views, meta, self.crop)
         self.mesh = _object_mesh(mesh)
+        self.silhouette_fit = _silhouette_fit(silhouette_fit, meta)
         self._trained_on = _training_view(meta)
         self._depths = _training_depths(meta)
         self._warned: set[tuple] = set()
@@ -1108,7 +1131,7 @@ class PoseEstimator:
             **self.pose_kwargs,
         )
         if self.mesh is not None:
-            pose = self._fit_depth(pose, item["K"], fit_mask, others)
+            pose = self._fit_silhouette(pose, item["K"], fit_mask, others)
         self._check_depth(pose)
         if "crop" in item:
             A = np.asarray(item["crop"], dtype=np.float64)
@@ -1116,12 +1139,17 @@ class PoseEstimator:
             pose = replace(pose, keypoints_2d=kp)
         return pose
 
-    def _fit_depth(self, pose: Pose, K: Any, mask: np.ndarray, others: Any) -> Pose:
-        """The pose with its depth fitted to the mask's outline (:attr:`mesh`)."""
-        from .silhouette import fit_depth
+    def _fit_silhouette(self, pose: Pose, K: Any, mask: np.ndarray, others: Any) -> Pose:
+        """The pose with its depth, or all of it (:attr:`silhouette_fit`), fitted to the mask's
+        outline (:attr:`mesh`)."""
+        from .silhouette import fit_depth, fit_pose
 
-        fit = fit_depth(self.mesh, pose.R, pose.t, K, mask, others, num_threads=self._threads())
-        return replace(pose, t=pose.t * fit.scale, silhouette_iou=fit.iou)
+        args = (self.mesh, pose.R, pose.t, K, mask, others)
+        if self.silhouette_fit == "pose":
+            fit = fit_pose(*args, num_threads=self._threads())
+            return replace(pose, R=fit.R, t=fit.t, silhouette_iou=fit.iou)
+        depth = fit_depth(*args, num_threads=self._threads())
+        return replace(pose, t=pose.t * depth.scale, silhouette_iou=depth.iou)
 
     def _threads(self) -> int | None:
         return self.vote_kwargs.get("num_threads")
@@ -1131,6 +1159,13 @@ class PoseEstimator:
         silhouette of ``mesh`` (see ``mesh`` in the class docstring; None: not at all)."""
         other = copy.copy(self)
         other.mesh = _object_mesh(mesh)
+        return other
+
+    def with_silhouette_fit(self, fit: str) -> PoseEstimator:
+        """This estimator (the same network and settings) fitting ``fit`` ("depth" or "pose") to
+        the silhouette (see ``silhouette_fit`` in the class docstring)."""
+        other = copy.copy(self)
+        other.silhouette_fit = _silhouette_fit(fit, {})
         return other
 
     def with_views(self, views: int) -> PoseEstimator:

@@ -1,5 +1,5 @@
-"""The depth of a pose from the object's silhouette: the mesh rendered at the pose, moved along
-its line of sight, against the network's own segmentation.
+"""The depth of a pose, or the whole pose, from the object's silhouette: the mesh rendered at the
+pose, moved, against the network's own segmentation.
 
 A single camera fixes the depth of a keypoint pose least well: PnP reads it from the size of the
 voted constellation, and on the real LM-O crops a few pixels of error in that size are several
@@ -7,6 +7,10 @@ per cent of depth, where ADD(-S) allows about one (docs/evaluation.md). The netw
 second measure of the size: its outline. :func:`fit_depth` keeps the rotation and the point the
 object's origin projects to, and scales the translation (``t -> s t``, the object nearer or
 farther along its ray) to the ``s`` whose rendered silhouette best matches the mask.
+:func:`fit_pose` goes on from there in all six degrees of freedom: the point the origin projects
+to, the depth and the rotation, each moved in small steps while the match improves. On the real
+LM-O crops the keypoints are several pixels off while the mask's outline is closer
+(docs/evaluation.md), so the outline corrects rotation and position as well as depth.
 
 Occlusion: where the network sees one of its other objects (``others``), this object may be
 hidden, so a rendered pixel there is not counted against the fit; everywhere else a rendered
@@ -21,12 +25,19 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["DEPTH_SEARCH", "DepthFit", "fit_depth"]
+__all__ = ["DEPTH_SEARCH", "POSE_STEPS", "DepthFit", "PoseFit", "fit_depth", "fit_pose"]
 
 #: The range of depth factors :func:`fit_depth` searches (the pose's depth times 0.8 to 1.25).
 DEPTH_SEARCH = (0.8, 1.25)
 _COARSE = 21  # log-spaced over DEPTH_SEARCH, 1.0 in the middle: steps of 2.2 %
 _FINE = 11  # from the best coarse step's neighbour to its other one: 0.45 % apart
+
+#: :func:`fit_pose`'s first steps: the pixels the point the origin projects to moves along x and
+#: along y, the per cent the depth moves, the degrees the object turns about each camera axis.
+#: Each is halved when no move improves the match, three times.
+POSE_STEPS = (2.0, 2.0, 4.0)
+_HALVINGS = 3
+_MAX_MOVES = 40  # moves in all: a bound on the renders (12 each), reached by few
 
 
 @dataclass(frozen=True)
@@ -43,6 +54,24 @@ class DepthFit:
     scale: float
     iou: float
     iou_before: float
+
+
+@dataclass(frozen=True)
+class PoseFit:
+    """What :func:`fit_pose` found.
+
+    Attributes:
+        R, t: the fitted pose (model to camera).
+        iou: its silhouette's IoU with the mask (pixels that may be hidden left out).
+        iou_before: the same at the pose it started from.
+        moves: the steps the search took (0: the start was kept).
+    """
+
+    R: np.ndarray
+    t: np.ndarray
+    iou: float
+    iou_before: float
+    moves: int
 
 
 def _bool_image(x: Any, arg: str, shape: tuple[int, ...] | None = None) -> np.ndarray:
@@ -67,18 +96,36 @@ def _pose(R: Any, t: Any) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _ious(mesh, R, t, scales, K, mask, free, num_threads) -> np.ndarray:
+    return _pose_ious(mesh, [(R, t * s) for s in scales], K, mask, free, num_threads)
+
+
+def _pose_ious(mesh, poses, K, mask, free, num_threads) -> np.ndarray:
     from .data.render import render_batch
 
     h, w = mask.shape
-    poses = [[(R, t * s)] for s in scales]
-    renders = render_batch(mesh, poses, K, w, h, num_threads=num_threads)
-    out = np.empty(len(scales))
+    renders = render_batch(mesh, [[p] for p in poses], K, w, h, num_threads=num_threads)
+    out = np.empty(len(poses))
     for i, r in enumerate(renders):
         drawn = r.mask(0) & free
         inter = np.count_nonzero(drawn & mask)
         union = np.count_nonzero(drawn | mask)
         out[i] = inter / union if union else 0.0
     return out
+
+
+def _checked(mesh, R, t, K, mask, others):
+    from .data.mesh import Mesh
+    from .geometry import check_intrinsics
+
+    if not isinstance(mesh, Mesh):
+        raise TypeError(f"mesh: expected a kdfvote.data.mesh.Mesh, got {type(mesh).__name__}")
+    R, t = _pose(R, t)
+    K = check_intrinsics(K)
+    mask = _bool_image(mask, "mask")
+    if not mask.any():
+        raise ValueError("mask: no object pixel to fit a silhouette to")
+    free = np.ones_like(mask) if others is None else ~_bool_image(others, "others", mask.shape)
+    return R, t, K, mask, free
 
 
 def fit_depth(
@@ -112,17 +159,7 @@ def fit_depth(
         ValueError: bad shapes, a pose behind the camera, an empty mask.
         TypeError: masks that are not bool.
     """
-    from .data.mesh import Mesh
-    from .geometry import check_intrinsics
-
-    if not isinstance(mesh, Mesh):
-        raise TypeError(f"mesh: expected a kdfvote.data.mesh.Mesh, got {type(mesh).__name__}")
-    R, t = _pose(R, t)
-    K = check_intrinsics(K)
-    mask = _bool_image(mask, "mask")
-    if not mask.any():
-        raise ValueError("mask: no object pixel to fit a silhouette to")
-    free = np.ones_like(mask) if others is None else ~_bool_image(others, "others", mask.shape)
+    R, t, K, mask, free = _checked(mesh, R, t, K, mask, others)
     lo, hi = (math.log(v) for v in DEPTH_SEARCH)
     coarse = np.exp(np.linspace(lo, hi, _COARSE))
     coarse[_COARSE // 2] = 1.0  # exactly the pose's own depth
@@ -138,3 +175,73 @@ def fit_depth(
     if iou <= before:  # no better depth: keep the pose's own
         return DepthFit(1.0, before, before)
     return DepthFit(scale, iou, before)
+
+
+def _turn(axis: int, degrees: float) -> np.ndarray:
+    """The rotation by ``degrees`` about camera axis ``axis`` (0 x, 1 y, 2 z)."""
+    c, s = math.cos(math.radians(degrees)), math.sin(math.radians(degrees))
+    i, j = [a for a in range(3) if a != axis]
+    out = np.eye(3)
+    out[i, i], out[i, j], out[j, i], out[j, j] = c, -s, s, c
+    return out
+
+
+def _moves(R: np.ndarray, uv: np.ndarray, z: float, level: float) -> list[tuple]:
+    """The twelve neighbours of (R, uv, z) at ``level`` (1, then halves) of :data:`POSE_STEPS`."""
+    px, per_cent, degrees = (v * level for v in POSE_STEPS)
+    out = []
+    for sign in (-1.0, 1.0):
+        out += [(R, uv + (sign * px, 0.0), z), (R, uv + (0.0, sign * px), z)]
+        out.append((R, uv, z * (1.0 + sign * per_cent / 100.0)))
+        out += [(_turn(a, sign * degrees) @ R, uv, z) for a in range(3)]
+    return out
+
+
+def fit_pose(
+    mesh,
+    R: Any,
+    t: Any,
+    K: Any,
+    mask: Any,
+    others: Any = None,
+    *,
+    num_threads: int | None = None,
+) -> PoseFit:
+    """The pose near ``(R, t)`` whose silhouette, the mesh rendered through ``K``, best matches
+    ``mask``: :func:`fit_depth` first, then a search over all six degrees of freedom.
+
+    From the depth fit's pose, each round renders the twelve moves of :data:`POSE_STEPS` (the
+    point the origin projects to ± a step along x and along y, the depth ± a step, the object
+    turned ± a step about each camera axis, about its own origin) and takes the best if it
+    improves the IoU; when none does, the steps are halved, three times at most. At most 40
+    moves (480 renders at the mask's size), most fits take fewer.
+
+    Args:
+        mesh, R, t, K, mask, others, num_threads: as :func:`fit_depth`.
+
+    Returns:
+        A :class:`PoseFit`; the starting pose (``moves`` 0) where nothing beats it.
+
+    Raises:
+        ValueError: bad shapes, a pose behind the camera, an empty mask.
+        TypeError: masks that are not bool.
+    """
+    R, t, K, mask, free = _checked(mesh, R, t, K, mask, others)
+    depth = fit_depth(mesh, R, t, K, mask, others, num_threads=num_threads)
+    uvw = K @ (t * depth.scale)
+    uv, z = uvw[:2] / uvw[2], float(uvw[2])
+    best, level, moves = depth.iou, 1.0, 0
+    while moves < _MAX_MOVES:
+        cand = _moves(R, uv, z, level)
+        poses = [(r, zz * np.linalg.solve(K, (p[0], p[1], 1.0))) for r, p, zz in cand]
+        ious = _pose_ious(mesh, poses, K, mask, free, num_threads)
+        i = int(np.argmax(ious))
+        if ious[i] > best:
+            best, moves = float(ious[i]), moves + 1
+            R, uv, z = cand[i]
+        elif level > 0.5**_HALVINGS:
+            level /= 2
+        else:
+            break
+    t_out = z * np.linalg.solve(K, (uv[0], uv[1], 1.0))
+    return PoseFit(R, t_out, best, depth.iou_before, moves)

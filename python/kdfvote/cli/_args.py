@@ -7,7 +7,15 @@ from typing import Any
 
 from .._usage import UsageError
 
-__all__ = ["Parser", "add_no_progress", "add_views", "positive_int", "with_views"]
+__all__ = [
+    "Parser",
+    "add_no_progress",
+    "add_silhouette_fit",
+    "add_views",
+    "positive_int",
+    "with_silhouette_fit",
+    "with_views",
+]
 
 
 class Parser(argparse.ArgumentParser):
@@ -54,3 +62,27 @@ def with_views(est: Any, views: int | None) -> Any:
         return est.with_views(views)
     except ValueError as e:
         raise UsageError(f"--views: {e}") from e
+
+
+def add_silhouette_fit(p: argparse.ArgumentParser, what: str = "") -> None:
+    """``--silhouette-fit depth|pose`` (``args.silhouette_fit``, None: the model's):
+    ``PoseEstimator(silhouette_fit=)``."""
+    from ..pipeline import SILHOUETTE_FITS
+
+    p.add_argument(
+        "--silhouette-fit",
+        choices=SILHOUETTE_FITS,
+        default=None,
+        help=f"{what}what the silhouette fit moves: the depth only, or the whole pose (default: "
+        "the model's; PoseEstimator silhouette_fit)",
+    )
+
+
+def with_silhouette_fit(est: Any, fit: str | None, needs: str) -> Any:
+    """``est`` fitting ``--silhouette-fit`` (None: as it is); a usage error where it has no mesh
+    to fit, naming ``needs``, the flag that gives one."""
+    if fit is None:
+        return est
+    if getattr(est, "mesh", None) is None:
+        raise UsageError(f"--silhouette-fit: fits the object's silhouette, which needs {needs}")
+    return est.with_silhouette_fit(fit)

@@ -20,7 +20,14 @@ import numpy as np
 
 from .._usage import UsageError
 from . import _extras
-from ._args import add_no_progress, add_views, positive_int, with_views
+from ._args import (
+    add_no_progress,
+    add_silhouette_fit,
+    add_views,
+    positive_int,
+    with_silhouette_fit,
+    with_views,
+)
 
 # BOP images, masks, meshes and the bar (OpenCV, trimesh, tqdm: in [onnx] as in [geometry]);
 # checkpoints and --workers add torch, ONNX files onnxruntime: see _check_extras
@@ -52,10 +59,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--silhouette",
         action=argparse.BooleanOptionalAction,
         default=True,
-        help="--fields model: fit each pose's depth to the silhouette of the object's BOP model "
-        "against the network's mask (kdfvote.silhouette)",
+        help="--fields model: fit each pose (its depth, or all of it: --silhouette-fit) to the "
+        "silhouette of the object's BOP model against the network's mask (kdfvote.silhouette)",
     )
     add_views(p, "--fields model: ")
+    add_silhouette_fit(p, "--fields model: ")
     p.add_argument("--split", default="test")
     p.add_argument(
         "--targets",
@@ -177,7 +185,10 @@ def _models(args: argparse.Namespace, device: str) -> tuple[dict, dict]:
             kp3d[obj] = np.asarray(meta["object"]["keypoints_3d"], dtype=np.float64)
     if args.silhouette:
         estimators = {obj: est.with_mesh(_model_path(args, obj)) for obj, est in estimators.items()}
-    estimators = {obj: with_views(est, args.views) for obj, est in estimators.items()}
+    estimators = {
+        obj: with_silhouette_fit(with_views(est, args.views), args.silhouette_fit, "--silhouette")
+        for obj, est in estimators.items()
+    }
     return estimators, kp3d
 
 
@@ -295,6 +306,7 @@ def _settings(args, boxes, box_label, records, world, elapsed) -> dict[str, Any]
         "checkpoints": list(args.checkpoints),
         "silhouette": bool(args.silhouette) if args.fields == "model" else None,
         "views": args.views if args.fields == "model" else None,
+        "silhouette_fit": args.silhouette_fit if args.fields == "model" else None,
         "limit": args.limit,
         "noise_sigma": args.noise_sigma if args.fields == "noisy" else None,
         "noise_outliers": args.noise_outliers if args.fields == "noisy" else None,

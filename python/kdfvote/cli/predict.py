@@ -29,7 +29,14 @@ import numpy as np
 
 from .._usage import UsageError
 from . import _extras
-from ._args import add_no_progress, add_views, positive_int, with_views
+from ._args import (
+    add_no_progress,
+    add_silhouette_fit,
+    add_views,
+    positive_int,
+    with_silhouette_fit,
+    with_views,
+)
 from ._poses import (
     FRAME_SUFFIXES,
     VIDEO_CODECS,
@@ -77,6 +84,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "each pose's depth fitted to its silhouette (kdfvote.silhouette)",
     )
     add_views(p)
+    add_silhouette_fit(p)
     p.add_argument("--device", default="cpu")
     p.add_argument(
         "--roi",
@@ -422,7 +430,7 @@ def run(args: argparse.Namespace) -> int:
     draw = _Drawing(args, est)
     if args.mesh is not None:
         est = est.with_mesh(draw.mesh)
-    est = with_views(est, args.views)
+    est = with_silhouette_fit(with_views(est, args.views), args.silhouette_fit, "--mesh")
     if args.video is not None or args.camera is not None:
         from .predict_video import run_stream
 
