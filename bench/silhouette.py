@@ -1,17 +1,17 @@
-"""Benchmark: what fitting the depth to the silhouette costs (``PoseEstimator(mesh=...)``,
-kdfvote.silhouette), and reading five crops on top of it (``views=5``).
+"""Benchmark: what fitting the pose to the silhouette costs (``PoseEstimator(mesh=...)``,
+kdfvote.silhouette): the depth only (``silhouette_fit="depth"``), the whole pose (``"pose"``),
+and the whole pose from five crops (``views=5``, what the shipped model does).
 
 The shipped "lmo" model on real LM-O targets (``../shared/data/lmo``; timing, and a picture of
 what the fit does): the median wall time of one estimate from a GT box with the object's BOP
 model against, in the same process, the same estimate without it (one crop, the network, the
-vote and PnP), and the fitted estimate from five crops (``--views``) against the same plain one.
-The ratios are what the numbers say; the times depend on the machine and on what else runs on
-it (the load average is printed).
+vote and PnP). The ratios are what the numbers say; the times depend on the machine and on what
+else runs on it (the load average is printed).
 
 Prints a table; writes bench/results/silhouette.json (atomically) and bench/results/
 silhouette.png: per target, the network's mask (grey), the pixels of its other objects (blue),
-the silhouette at the keypoint pose's depth (red outline) and at the fitted one (green), with
-each depth's error against the annotation.
+the silhouette at the keypoint pose (red outline) and at the pose fitted whole (green), with
+each one's ADD error against the annotation, in per cent of the object's diameter.
 
     python bench/silhouette.py [--targets 8] [--repeats 3] [--threads 2] [--data ../shared/data]
 """
@@ -32,6 +32,7 @@ from kdfvote._io import atomic_write
 
 REPO = Path(__file__).resolve().parents[1]
 RESULTS = REPO / "bench" / "results"
+FITS = ("depth", "pose", "views")  # the timings set against the plain estimate
 
 
 def median_s(fn, repeats: int) -> float:
@@ -42,6 +43,15 @@ def median_s(fn, repeats: int) -> float:
         fn()
         times.append(time.perf_counter() - t0)
     return statistics.median(times)
+
+
+def add_percent(pose, item, mesh) -> float:
+    """The pose's ADD error against the annotation, in per cent of the object's diameter."""
+    from kdfvote.evaluation.metrics import add
+
+    pts = mesh.vertices[:: max(1, len(mesh.vertices) // 2000)]
+    t = np.ravel(item["t"])
+    return 100 * float(add(pose.R, pose.t, item["R"], t, pts)) / mesh.diameter
 
 
 def panel(est, item, plain, fitted):
@@ -58,14 +68,13 @@ def panel(est, item, plain, fitted):
         img[pred.others[0] > 0.5] = (60, 90, 220)
     img = np.ascontiguousarray(img.astype(np.uint8))
     h, w = img.shape[:2]
-    z = float(np.ravel(item["t"])[2])
     for pose, colour in ((plain, (255, 60, 60)), (fitted, (60, 255, 60))):
         sil = render(est.mesh, (pose.R, pose.t), view["K"], w, h).mask(0).astype(np.uint8)
         contours, _ = cv2.findContours(sil, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
         cv2.drawContours(img, contours, -1, colour, 1)
     big = cv2.resize(img, (2 * w, 2 * h), interpolation=cv2.INTER_NEAREST)
-    title = (f"obj {item['obj_id']}: depth {100 * (plain.t[2] / z - 1):+.1f} % -> "
-             f"{100 * (fitted.t[2] / z - 1):+.1f} %")  # fmt: skip
+    title = (f"obj {item['obj_id']}: ADD {add_percent(plain, item, est.mesh):.0f} % -> "
+             f"{add_percent(fitted, item, est.mesh):.0f} % of d")  # fmt: skip
     return viz.titled(big, title)
 
 
@@ -74,7 +83,7 @@ def main(argv=None) -> int:
     ap.add_argument("--targets", type=int, default=8, help="one per object, this many")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--threads", type=int, default=2)
-    ap.add_argument("--views", type=int, default=5, help="crops of the third timing")
+    ap.add_argument("--views", type=int, default=5, help="crops of the last timing")
     ap.add_argument("--data", type=Path, default=REPO.parent / "shared" / "data")
     ap.add_argument("--out", type=Path, default=RESULTS / "silhouette.json")
     args = ap.parse_args(argv)
@@ -102,40 +111,41 @@ def main(argv=None) -> int:
             continue
         seen.add(obj)
         plain = base.for_object(obj).with_views(1)  # one crop, whatever the weights store
-        fitted = plain.with_mesh(bop.mesh(obj))
-        viewed = fitted.with_views(args.views)
+        mesh = bop.mesh(obj)
+        ests = {
+            "plain": plain,
+            "depth": plain.with_mesh(mesh).with_silhouette_fit("depth"),
+            "pose": plain.with_mesh(mesh).with_silhouette_fit("pose"),
+        }
+        ests["views"] = ests["pose"].with_views(args.views)
         image, K, roi = item["image"], item["K"], item["bbox_visib"]
         try:
-            p0, p1 = plain.estimate(image, K, roi=roi), fitted.estimate(image, K, roi=roi)
+            poses = {k: e.estimate(image, K, roi=roi) for k, e in ests.items()}
         except ValueError:  # no object pixel in this crop: nothing to time
             continue
-        t0 = median_s(lambda plain=plain: plain.estimate(image, K, roi=roi), args.repeats)
-        t1 = median_s(lambda fitted=fitted: fitted.estimate(image, K, roi=roi), args.repeats)
-        t2 = median_s(lambda viewed=viewed: viewed.estimate(image, K, roi=roi), args.repeats)
-        z = float(np.ravel(item["t"])[2])
-        rows.append({"scene_id": scene_id, "im_id": im_id, "obj_id": obj, "plain_s": t0,
-                     "silhouette_s": t1, "views_s": t2, "depth_error_plain": float(p0.t[2] / z - 1),
-                     "depth_error_silhouette": float(p1.t[2] / z - 1),
-                     "silhouette_iou": p1.silhouette_iou})  # fmt: skip
-        panels.append(panel(fitted, item, p0, p1))
-    ratio = statistics.median(r["silhouette_s"] / r["plain_s"] for r in rows)
-    views_ratio = statistics.median(r["views_s"] / r["plain_s"] for r in rows)
+        row = {"scene_id": scene_id, "im_id": im_id, "obj_id": obj}
+        for k, e in ests.items():
+            row[f"{k}_s"] = median_s(lambda e=e: e.estimate(image, K, roi=roi), args.repeats)
+            row[f"{k}_add_percent"] = add_percent(poses[k], item, mesh)
+        rows.append(row)
+        panels.append(panel(ests["pose"], item, poses["plain"], poses["pose"]))
+    ratios = {k: statistics.median(r[f"{k}_s"] / r["plain_s"] for r in rows) for k in FITS}
     print(
-        f"| target | estimate s | with the silhouette s | ratio | + {args.views} views s | ratio "
-        "| depth error: keypoints | fitted |"
+        "| target | estimate s | depth fit s | ratio | pose fit s | ratio | "
+        f"+ {args.views} views s | ratio | ADD, % of d: keypoints | depth fit | pose fit |"
     )
-    print("|:--|--:|--:|--:|--:|--:|--:|--:|")
+    print("|:--|--:|--:|--:|--:|--:|--:|--:|--:|--:|--:|")
     for r in rows:
-        print(f"| {r['scene_id']}/{r['im_id']} obj {r['obj_id']} | {r['plain_s']:.3f} | "
-              f"{r['silhouette_s']:.3f} | {r['silhouette_s'] / r['plain_s']:.2f} | "
-              f"{r['views_s']:.3f} | {r['views_s'] / r['plain_s']:.2f} | "
-              f"{100 * r['depth_error_plain']:+.1f} % | "
-              f"{100 * r['depth_error_silhouette']:+.1f} % |")  # fmt: skip
+        cells = [f"{r['scene_id']}/{r['im_id']} obj {r['obj_id']}", f"{r['plain_s']:.3f}"]
+        for k in FITS:
+            cells += [f"{r[f'{k}_s']:.3f}", f"{r[f'{k}_s'] / r['plain_s']:.2f}"]
+        cells += [f"{r[f'{k}_add_percent']:.0f}" for k in ("plain", "depth", "pose")]
+        print("| " + " | ".join(cells) + " |")
     load1 = os.getloadavg()
     print(
-        f"median: an estimate with the silhouette fit is {ratio:.2f}x one without, and from "
-        f"{args.views} crops {views_ratio:.2f}x; load average {load0[0]:.2f} before, "
-        f"{load1[0]:.2f} after"
+        f"median: an estimate with the depth fit is {ratios['depth']:.2f}x one without, with the "
+        f"pose fit {ratios['pose']:.2f}x, and that from {args.views} crops {ratios['views']:.2f}x;"
+        f" load average {load0[0]:.2f} before, {load1[0]:.2f} after"
     )
     out = {
         "machine": platform.processor() or platform.machine(),
@@ -143,9 +153,10 @@ def main(argv=None) -> int:
         "threads": args.threads,
         "load_before": load0,
         "load_after": load1,
-        "silhouette_over_plain": ratio,
+        "depth_fit_over_plain": ratios["depth"],
+        "pose_fit_over_plain": ratios["pose"],
         "views": args.views,
-        "views_over_plain": views_ratio,
+        "pose_fit_views_over_plain": ratios["views"],
         "targets": rows,
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)

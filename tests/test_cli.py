@@ -449,3 +449,25 @@ def test_predict_views_average_shifted_crops(tmp_path, capsys):
     assert not np.allclose(poses["1"]["keypoints_2d"], poses["5"]["keypoints_2d"])
     assert main([*argv, "--views", "7", "--out", str(tmp_path / "bad")]) == 2
     assert "--views" in capsys.readouterr().err and not (tmp_path / "bad").exists()
+
+
+def test_predict_silhouette_fit_needs_a_mesh(tmp_path, capsys):
+    """``--silhouette-fit pose`` with ``--mesh`` fits the whole pose (another rotation than the
+    depth fit's, a silhouette as good); without a mesh it is a usage error naming both flags,
+    and nothing is written."""
+    root = require_data("lmo")
+    img = _lmo_image(root)
+    k = "572.4114,573.57043,325.2611,242.04899"
+    roi = ",".join(map(str, _lmo_box(root, img, 9)))
+    mesh = ["--mesh", str(root / "models/obj_000009.ply")]
+    argv = ["predict", "lmo", str(img), "--K", k, "--obj-id", "9", "--roi", roi, "--views", "1"]
+    poses = {}
+    for fit in ("depth", "pose"):
+        out = tmp_path / fit
+        assert main([*argv, *mesh, "--silhouette-fit", fit, "--out", str(out)]) == 0
+        poses[fit] = json.loads((out / "poses.json").read_text())[str(img)]
+    assert not np.allclose(poses["depth"]["R"], poses["pose"]["R"])
+    assert poses["pose"]["silhouette_iou"] >= poses["depth"]["silhouette_iou"]
+    assert main([*argv, "--silhouette-fit", "pose", "--out", str(tmp_path / "bad")]) == 2
+    err = capsys.readouterr().err
+    assert "--silhouette-fit" in err and "--mesh" in err and not (tmp_path / "bad").exists()

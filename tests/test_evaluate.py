@@ -654,6 +654,31 @@ def test_cli_fits_the_depth_to_the_bop_models(tmp_path, capsys):
     assert "--silhouette" in err and "obj_000001.ply" in err and "--no-silhouette" in err
 
 
+def test_cli_silhouette_fit_moves_the_whole_pose(tmp_path, capsys):
+    """``--silhouette-fit pose`` fits the whole pose to the silhouette (another rotation than
+    the depth fit's, recorded in the settings); without a silhouette to fit
+    (``--no-silhouette``) it is a usage error naming both flags."""
+    from kdfvote.cli import main
+
+    root = require_data("lmo")
+    argv = ["eval", "--pretrained", "lmo=1", "--bop", str(root), "--obj-ids", "1", "--limit", "2",
+            "--boxes", "gt", "--views", "1", "--no-progress"]  # fmt: skip
+    runs = {}
+    for fit in ("depth", "pose"):
+        stem, js = tmp_path / fit, tmp_path / f"{fit}.json"
+        assert main([*argv, "--silhouette-fit", fit, "--out", str(stem), "--json", str(js)]) == 0
+        assert json.loads(js.read_text())["settings"]["silhouette_fit"] == fit
+        runs[fit] = json.loads(stem.with_suffix(".records.json").read_text())
+    assert any(
+        not np.allclose(a["R"], b["R"]) for a, b in zip(runs["depth"], runs["pose"], strict=True)
+    )
+    bad = [*argv, "--no-silhouette", "--silhouette-fit", "pose", "--out", str(tmp_path / "x")]
+    assert main(bad) == 2
+    err = capsys.readouterr().err
+    assert "--silhouette-fit" in err and "--silhouette" in err
+    assert not list(tmp_path.glob("x*"))
+
+
 def test_cli_views_reach_the_estimators(tmp_path, capsys):
     """``--views N`` makes each estimate read N crops (recorded in the settings); the default
     is the model's. A count the estimator refuses is a usage error naming the flag: too many,

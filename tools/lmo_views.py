@@ -1,19 +1,21 @@
-"""Maintainers: how many crops (``PoseEstimator(views=)``) an LM-O model should read, chosen on
-held-out renders, never on LM-O frames.
+"""Maintainers: how many crops (``PoseEstimator(views=)``) an LM-O model should read, and what
+its silhouette fit should move (``silhouette_fit=``), chosen on held-out renders, never on LM-O
+frames.
 
     python tools/lmo_views.py [MODEL] [--backgrounds /work/bg/test] [--n 160] [--views 1,3,5] \
-        [--json FILE]
+        [--fits depth,pose] [--json FILE]
 
 MODEL is a training checkpoint or ``lmo``, the shipped model (the default). The renders are the
 model's own training recipe (read from its checkpoint, as ``tools/lmo_probe.py`` draws them)
 over photographs it did not train over, each drawn on a canvas twice as wide as a training crop
 (the object's box 2.6x, not 1.1-1.5x), so that the estimator cuts its crops out of a larger
 image as it does out of a camera frame. Each render is posed from its object's box (the visible
-one) with every count of ``--views``, the silhouette fit included (the BOP models under
-``--root``). Printed and written: per count, the median keypoint error (px of the canvas, the
+one) with every count of ``--views`` and every fit of ``--fits`` (the silhouette fit against
+the BOP models under ``--root``). Printed and written: per count and fit, the median keypoint
+error (px of the canvas, the
 keypoints as the pose used them), the ADD(-S) share (10 % of the diameter; ADD-S for the eggbox
-and the glue) and the seconds per estimate. The count stored with the weights is
-``tools/ship_lmo.py --views N``.
+and the glue) and the seconds per estimate. The count and the fit stored with the weights are
+``tools/ship_lmo.py --views N --silhouette-fit FIT``.
 """
 
 from __future__ import annotations
@@ -46,7 +48,7 @@ def renders(config: dict, root: Path, backgrounds: Path, n: int):
     return crops
 
 
-def measure(estimators, crops, counts: list[int], root: Path) -> dict[str, Any]:
+def measure(estimators, crops, counts: list[int], fits: list[str], root: Path) -> dict[str, Any]:
     from tqdm import tqdm
 
     from kdfvote.data.mesh import load_mesh
@@ -54,19 +56,20 @@ def measure(estimators, crops, counts: list[int], root: Path) -> dict[str, Any]:
 
     meshes = {i: load_mesh(root / "models" / f"obj_{i:06d}.ply") for i in estimators}
     points = {i: m.vertices[:: max(1, len(m.vertices) // 2000)] for i, m in meshes.items()}
-    rows: dict[int, list[dict[str, float]]] = {v: [] for v in counts}
+    settings = [(v, f) for v in counts for f in fits]
+    rows: dict[tuple, list[dict[str, float]]] = {k: [] for k in settings}
     for i in tqdm(range(len(crops)), desc="held-out renders", unit="render"):
         item = crops[i]
         o = int(item["obj_id"])
-        for v in counts:
-            est = estimators[o].with_mesh(meshes[o]).with_views(v)
+        for v, f in settings:
+            est = estimators[o].with_mesh(meshes[o]).with_views(v).with_silhouette_fit(f)
             start = time.perf_counter()
             try:
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore")
                     pose = est.estimate(item["image"], item["K"], roi=item["bbox"])
             except ValueError:
-                rows[v].append({"obj_id": o, "error": np.inf, "add": 0.0, "s": np.nan})
+                rows[v, f].append({"obj_id": o, "error": np.inf, "add": 0.0, "s": np.nan})
                 continue
             s = time.perf_counter() - start
             e = np.hypot(*(pose.keypoints_2d - item["keypoints_2d"]).T)
@@ -74,15 +77,15 @@ def measure(estimators, crops, counts: list[int], root: Path) -> dict[str, Any]:
             dist = add_s(pose.R, pose.t, item["R"], item["t"], points[o], symmetric=o in SYMMETRIC)
             good = float(dist) < 0.1 * meshes[o].diameter
             err = float(np.median(e)) if e.size else np.inf
-            rows[v].append({"obj_id": o, "error": err, "add": float(good), "s": s})
+            rows[v, f].append({"obj_id": o, "error": err, "add": float(good), "s": s})
     return {
-        str(v): {
+        f"{v} {f}": {
             "n": len(r),
             "median_px": float(np.median([x["error"] for x in r])),
             "add_s": float(100 * np.mean([x["add"] for x in r])),
             "seconds": float(np.nanmedian([x["s"] for x in r])),
         }
-        for v, r in rows.items()
+        for (v, f), r in rows.items()
     }
 
 
@@ -94,6 +97,7 @@ def main(argv=None) -> int:
     p.add_argument("--backgrounds", type=Path, required=True, help="held-out photographs")
     p.add_argument("--n", type=int, default=160, help="renders")
     p.add_argument("--views", default="1,3,5", help="the counts to compare, e.g. 1,3,5")
+    p.add_argument("--fits", default="depth", help="the silhouette fits to compare: depth,pose")
     p.add_argument("--json", type=Path, default=None)
     a = p.parse_args(argv)
     try:
@@ -104,6 +108,11 @@ def main(argv=None) -> int:
         p.error(f"--n: expected at least 8 renders, got {a.n}")
     if not a.backgrounds.is_dir():
         p.error(f"--backgrounds: no such folder: {a.backgrounds}")
+    fits = [f for f in a.fits.split(",") if f]
+    from kdfvote.pipeline import SILHOUETTE_FITS
+
+    if not fits or not set(fits) <= set(SILHOUETTE_FITS):
+        p.error(f"--fits: expected some of {','.join(SILHOUETTE_FITS)}, got {a.fits!r}")
     sys.path.insert(0, str(ROOT / "tools"))
     from lmo_probe import load
 
@@ -114,10 +123,13 @@ def main(argv=None) -> int:
         except (TypeError, ValueError) as e:
             p.error(f"--views: {e}")
     out = {"model": a.model, "n": a.n, "canvas": CANVAS, "backgrounds": str(a.backgrounds)}
-    out["views"] = measure(estimators, renders(config, a.root, a.backgrounds, a.n), counts, a.root)
-    print("| views | median keypoint error | ADD(-S) | s per estimate |\n|--:|--:|--:|--:|")
-    for v, s in out["views"].items():
-        print(f"| {v} | {s['median_px']:.2f} px | {s['add_s']:.1f} % | {s['seconds']:.2f} |")
+    crops = renders(config, a.root, a.backgrounds, a.n)
+    out["views"] = measure(estimators, crops, counts, fits, a.root)
+    print("| views | fit | median keypoint error | ADD(-S) | s per estimate |")
+    print("|--:|:--|--:|--:|--:|")
+    for k, s in out["views"].items():
+        v, f = k.split()
+        print(f"| {v} | {f} | {s['median_px']:.2f} px | {s['add_s']:.1f} % | {s['seconds']:.2f} |")
     if a.json is not None:
         from kdfvote._io import atomic_write
 

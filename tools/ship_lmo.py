@@ -20,7 +20,11 @@ of their meshes only) into the shipped ``pretrained/lmo.pt`` and ``lmo.onnx``.
 3. with ``--views N``: stores ``meta["vote"]["views"]``, the crops each estimate reads and
    averages (:class:`kdfvote.pipeline.PoseEstimator` ``views``), as ``tools/lmo_views.py`` chose
    it on held-out renders;
-4. exports the same numbers to ONNX (``tools/export_pretrained.py``), checked against torch.
+4. with ``--silhouette-fit FIT``: stores ``meta["vote"]["silhouette_fit"]``, what the silhouette
+   fit moves where a user gives the mesh (``"depth"`` or ``"pose"``,
+   :class:`kdfvote.pipeline.PoseEstimator` ``silhouette_fit``), as ``tools/lmo_views.py --fits``
+   chose it on held-out renders;
+5. exports the same numbers to ONNX (``tools/export_pretrained.py``), checked against torch.
 
 No LM-O frame is read here: the vote keeps the limit the network was trained with. The shipped
 model is measured on the frames by ``kdfvote eval --pretrained lmo`` (docs/evaluation.md).
@@ -178,13 +182,16 @@ def main(argv=None) -> int:
         "the same weights)",
     )
     p.add_argument("--views", type=int, default=None, help="crops per estimate to store (1-5)")
+    p.add_argument("--silhouette-fit", default=None, help="the fit to store: depth or pose")
     p.add_argument("--root", type=Path, default=ROOT.parent / "shared/data/lmo",
                    help="the folder of models/ for --keypoint-scale")  # fmt: skip
     args = p.parse_args(argv)
     if args.keypoint_scale is not None and not args.keypoint_scale.is_dir():
         p.error(f"--keypoint-scale: no such folder: {args.keypoint_scale}")
-    from kdfvote.pipeline import VIEW_SHIFTS
+    from kdfvote.pipeline import SILHOUETTE_FITS, VIEW_SHIFTS
 
+    if args.silhouette_fit not in (None, *SILHOUETTE_FITS):
+        p.error(f"--silhouette-fit: expected one of {SILHOUETTE_FITS}, got {args.silhouette_fit!r}")
     if args.views is not None and not 1 <= args.views <= len(VIEW_SHIFTS) + 1:
         p.error(f"--views: expected a count in 1-{len(VIEW_SHIFTS) + 1}, got {args.views}")
     if args.scale_crops < 8:
@@ -210,6 +217,8 @@ def main(argv=None) -> int:
         )
     if args.views is not None:
         meta["vote"] = {**(meta.get("vote") or {}), "views": args.views}
+    if args.silhouette_fit is not None:
+        meta["vote"] = {**(meta.get("vote") or {}), "silhouette_fit": args.silhouette_fit}
     meta["config"] = portable(meta.get("config") or {})
     save_weights(args.out, model, meta, int8=False)
     print(f"wrote {args.out} ({args.out.stat().st_size / 1e6:.1f} MB)")
