@@ -414,14 +414,15 @@ class TestPredictErrors:
 
 
 def test_predict_mesh_fits_the_depth(tmp_path):
-    """``--mesh``: the outline drawn and the depth fitted to the silhouette (the pose says how
-    well it matched); the rotation is the keypoint pose's."""
+    """``--mesh --silhouette-fit depth``: the outline drawn and the depth fitted to the
+    silhouette (the pose says how well it matched); the rotation is the keypoint pose's."""
     root = require_data("lmo")
     img = _lmo_image(root)
     k = "572.4114,573.57043,325.2611,242.04899"
     roi = ",".join(map(str, _lmo_box(root, img, 9)))
     entries = {}
-    for name, extra in (("plain", []), ("mesh", ["--mesh", str(root / "models/obj_000009.ply")])):
+    mesh = ["--mesh", str(root / "models/obj_000009.ply"), "--silhouette-fit", "depth"]
+    for name, extra in (("plain", []), ("mesh", mesh)):
         out = tmp_path / name
         argv = ["predict", "lmo", str(img), "--K", k, "--obj-id", "9", "--roi", roi]
         assert main([*argv, "--out", str(out), *extra]) == 0
@@ -453,8 +454,9 @@ def test_predict_views_average_shifted_crops(tmp_path, capsys):
 
 def test_predict_silhouette_fit_needs_a_mesh(tmp_path, capsys):
     """``--silhouette-fit pose`` with ``--mesh`` fits the whole pose (another rotation than the
-    depth fit's, a silhouette as good); without a mesh it is a usage error naming both flags,
-    and nothing is written."""
+    depth fit's, a silhouette as good), as ``--mesh`` alone does with the shipped lmo model
+    (its weights store the fit); without a mesh it is a usage error naming both flags, and
+    nothing is written."""
     root = require_data("lmo")
     img = _lmo_image(root)
     k = "572.4114,573.57043,325.2611,242.04899"
@@ -462,11 +464,13 @@ def test_predict_silhouette_fit_needs_a_mesh(tmp_path, capsys):
     mesh = ["--mesh", str(root / "models/obj_000009.ply")]
     argv = ["predict", "lmo", str(img), "--K", k, "--obj-id", "9", "--roi", roi, "--views", "1"]
     poses = {}
-    for fit in ("depth", "pose"):
-        out = tmp_path / fit
-        assert main([*argv, *mesh, "--silhouette-fit", fit, "--out", str(out)]) == 0
+    for fit in ("depth", "pose", None):
+        out = tmp_path / str(fit)
+        flags = [] if fit is None else ["--silhouette-fit", fit]
+        assert main([*argv, *mesh, *flags, "--out", str(out)]) == 0
         poses[fit] = json.loads((out / "poses.json").read_text())[str(img)]
     assert not np.allclose(poses["depth"]["R"], poses["pose"]["R"])
+    assert poses[None]["R"] == poses["pose"]["R"] and poses[None]["t"] == poses["pose"]["t"]
     assert poses["pose"]["silhouette_iou"] >= poses["depth"]["silhouette_iou"]
     assert main([*argv, "--silhouette-fit", "pose", "--out", str(tmp_path / "bad")]) == 2
     err = capsys.readouterr().err

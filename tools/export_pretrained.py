@@ -22,12 +22,14 @@ from pathlib import Path
 import numpy as np
 
 
-def export_one(name: str) -> Path:
+def export_one(name: str, pt: Path | None = None) -> Path:
+    """Export ``pt`` (default: the package's ``<name>.pt``) to the ``.onnx`` beside it, check
+    it, and slim ``pt``."""
     from kdfvote.export import OnnxKDFNet, export_onnx
     from kdfvote.model import load_model
     from kdfvote.weights import pretrained_path, slim_weights
 
-    pt = Path(pretrained_path(name))
+    pt = Path(pretrained_path(name)) if pt is None else Path(pt)
     out = export_onnx(pt, pt.with_suffix(".onnx"))
     torch_net, onnx_net = load_model(pt), OnnxKDFNet(out)
     size = tuple((torch_net.checkpoint_meta.get("input_size") or [256, 256])[:2])

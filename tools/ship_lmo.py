@@ -227,7 +227,7 @@ def main(argv=None) -> int:
     sys.path.insert(0, str(ROOT / "tools"))
     from export_pretrained import export_one
 
-    print("wrote", export_one("lmo"))
+    print("wrote", export_one("lmo", args.out))  # beside --out, from the weights just written
     return 0
 
 
