@@ -662,7 +662,7 @@ class PoseEstimator:
             this estimator with another.
         silhouette_fit: what that fit moves: ``"depth"``, along the line of sight only
             (:func:`kdfvote.silhouette.fit_depth`, 32 renders), or ``"pose"``, the depth and
-            then all six degrees of freedom (:func:`kdfvote.silhouette.fit_pose`, up to 512
+            then all six degrees of freedom (:func:`kdfvote.silhouette.fit_pose`, up to 560
             renders). Default ``meta["vote"]["silhouette_fit"]`` (the shipped LM-O model's,
             chosen on held-out renders: ``tools/lmo_views.py``), else ``"depth"``.
         views: how many crops of the object an estimate reads (1 to 5): the crop around the box

@@ -37,7 +37,7 @@ _FINE = 11  # from the best coarse step's neighbour to its other one: 0.45 % apa
 #: Each is halved when no move improves the match, three times.
 POSE_STEPS = (2.0, 2.0, 4.0)
 _HALVINGS = 3
-_MAX_MOVES = 40  # moves in all: a bound on the renders (12 each), reached by few
+_MAX_MOVES = 40  # moves in all: a bound on the renders (12 a round), reached by few
 
 
 @dataclass(frozen=True)
@@ -214,7 +214,8 @@ def fit_pose(
     point the origin projects to ± a step along x and along y, the depth ± a step, the object
     turned ± a step about each camera axis, about its own origin) and takes the best if it
     improves the IoU; when none does, the steps are halved, three times at most. At most 40
-    moves (480 renders at the mask's size), most fits take fewer.
+    moves and four rounds that find none (528 renders at the mask's size after the depth fit's
+    32); most fits take fewer.
 
     Args:
         mesh, R, t, K, mask, others, num_threads: as :func:`fit_depth`.
