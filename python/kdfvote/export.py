@@ -106,9 +106,14 @@ def _exportable(model: Any) -> tuple[Any, str]:
             ph, pw = (32 - h % 32) % 32, (32 - w % 32) % 32
             x = F.pad(x - self.mean, (0, pw, 0, ph)) + self.mean
             out = self.model(x)
-            return out[name][..., :h, :w], out["mask"][..., :h, :w]
+            return tuple(out[k][..., :h, :w] for k in _outputs(model, name))
 
     return Wrapped().eval(), name
+
+
+def _outputs(model: Any, name: str) -> list[str]:
+    """The ONNX outputs: the fields, the mask and, with the amodal head, its logits."""
+    return [name, "mask", *(["amodal"] if getattr(model, "amodal", False) else [])]
 
 
 def onnx_bytes(model: Any, *, opset: int = 17, sample_size: int = 64) -> bytes:
@@ -126,7 +131,7 @@ def onnx_bytes(model: Any, *, opset: int = 17, sample_size: int = 64) -> bytes:
     net = copy.deepcopy(model).float().cpu().eval()
     wrapped, name = _exportable(net)
     meta = _plain_meta(net)
-    meta["outputs"] = [name, "mask"]
+    meta["outputs"] = _outputs(net, name)
     buf = io.BytesIO()
     x = torch.rand(1, 3, sample_size, sample_size)
     axes = {0: "batch", 2: "height", 3: "width"}
@@ -138,9 +143,9 @@ def onnx_bytes(model: Any, *, opset: int = 17, sample_size: int = 64) -> bytes:
             cast(Any, buf),  # file-like objects work; the stubs name paths only
             dynamo=False,
             input_names=["image"],
-            output_names=[name, "mask"],
+            output_names=meta["outputs"],
             opset_version=opset,
-            dynamic_axes={"image": axes, name: axes, "mask": axes},
+            dynamic_axes={"image": axes, **{k: axes for k in meta["outputs"]}},
             # batch norms kept as they are (eval mode): their numbers stay the weights file's,
             # float16-exact; onnxruntime fuses them into the convolutions when it loads
             training=torch.onnx.TrainingMode.PRESERVE,
@@ -332,7 +337,8 @@ class OnnxKDFNet:
         return self
 
     def __call__(self, x: np.ndarray) -> dict[str, np.ndarray]:
-        """Raw outputs for an N x 3 x H x W float32 array: ``{"kdf" | "direction", "mask"}``."""
+        """Raw outputs for an N x 3 x H x W float32 array: ``{"kdf" | "direction", "mask"}``
+        (and ``"amodal"`` for a network with that head)."""
         outs = self.session.run(None, {"image": np.ascontiguousarray(x, dtype=np.float32)})
         return dict(zip(self.output_names, outs, strict=True))
 
@@ -374,11 +380,17 @@ class OnnxKDFNet:
             mask = p[:, o + 1].astype(np.float32)
             others = np.clip(1.0 - p[:, 0] - p[:, o + 1], 0.0, 1.0).astype(np.float32)
         else:
-            with np.errstate(over="ignore"):  # exp(-logit) = inf far outside: probability 0
-                mask = 1.0 / (1.0 + np.exp(-out["mask"][:, 0].astype(np.float32)))
+            mask = _sigmoid(out["mask"][:, 0])
+        amodal = _sigmoid(out["amodal"][:, o]) if "amodal" in out else None
         if self.field == "direction":
             v = out["direction"]
             n, _, h, w = v.shape
-            return Prediction(None, mask, None, v.reshape(n, self.num_keypoints, 2, h, w), others)
+            v = v.reshape(n, self.num_keypoints, 2, h, w)
+            return Prediction(None, mask, None, v, others, amodal)
         t = np.ascontiguousarray(out["kdf"], dtype=np.float32)
-        return Prediction(_kdf.decode(t, r), mask, t, None, others)
+        return Prediction(_kdf.decode(t, r), mask, t, None, others, amodal)
+
+
+def _sigmoid(z: np.ndarray) -> np.ndarray:
+    with np.errstate(over="ignore"):  # exp(-logit) = inf far outside: probability 0
+        return 1.0 / (1.0 + np.exp(-z.astype(np.float32)))

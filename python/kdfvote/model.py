@@ -38,6 +38,14 @@ Several objects in one network (``num_objects`` O > 1): the head has O x K field
 o's keypoints at channels o*K .. o*K + K - 1) and a segmentation over O + 1 classes (0 is the
 background, o + 1 object o) instead of the one mask logit; ``predict_fields(..., obj=o)`` reads
 object o's fields and its class probability as the mask.
+
+``amodal=True`` adds a second 1x1 head on the same features: per object, the logit that a pixel
+lies within the object's whole silhouette, hidden parts included (``out["amodal"]``, (N, O, H, W);
+the chosen object's one channel when ``objects`` is given). The segmentation says what is seen;
+this says where the object is, so that a pose fitted to its outline
+(:mod:`kdfvote.silhouette`) is not drawn away by something in front of it that the network has
+no class for. Loaded from weights without it, the head starts as the segmentation's own
+logit of the object against the background.
 """
 
 from __future__ import annotations
@@ -133,13 +141,16 @@ class KDFNet(nn.Module):
         obj_ids: the O objects' dataset ids (e.g. BOP ``obj_id``), default ``0 .. O - 1``.
         decoder: settings of the light decoder (efficientnet-lite0 only): ``out_stride`` (1, 2, 4),
             ``width`` (channels), ``depthwise`` (bool); missing keys from ``DEFAULT_DECODER``.
+        amodal: a second head, each object's whole silhouette with its hidden parts (the
+            module docstring).
 
     ``pretrained="imagenet"`` (efficientnet-lite0) loads the encoder's ImageNet weights installed
     by the ``[efficientnet]`` extra.
 
     ``forward(x)`` takes (N, 3, H, W) float in [0, 1] and returns ``{"kdf": (N, K, H, W) t,
     "mask": (N, 1, H, W) logits}`` (a direction model: ``{"direction": (N, 2K, H, W), "mask"}``,
-    channels 2k and 2k+1 the x and y of keypoint k).
+    channels 2k and 2k+1 the x and y of keypoint k), and with ``amodal`` ``"amodal"``
+    (N, O, H, W) logits (N, 1, H, W with ``objects``).
     """
 
     mean: torch.Tensor  # buffers (registered in __init__)
@@ -165,6 +176,7 @@ class KDFNet(nn.Module):
         num_objects: int = 1,
         obj_ids: list[int] | None = None,
         decoder: dict[str, Any] | None = None,
+        amodal: bool = False,
     ) -> None:
         super().__init__()
         if int(num_keypoints) < 1:
@@ -198,6 +210,11 @@ class KDFNet(nn.Module):
             if decoder is not None:
                 raise ValueError(f"decoder: only for backbone={LITE0!r}, got {backbone!r}")
             self._init_resnet(backbone, n_fields + n_mask)
+        if not isinstance(amodal, bool):
+            raise TypeError(f"amodal: expected a bool, got {type(amodal).__name__}")
+        self.amodal = amodal
+        if amodal:
+            self.amodal_head = nn.Conv2d(self.head.in_channels, self.num_objects, 1)
         if pretrained is not None:
             self.load_pretrained(pretrained)
 
@@ -246,6 +263,8 @@ class KDFNet(nn.Module):
             args["obj_ids"] = list(self.obj_ids)
         if self.decoder_args is not None:
             args["decoder"] = dict(self.decoder_args)
+        if self.amodal:
+            args["amodal"] = True
         return args
 
     # --------------------------------------------------------------------------------- forward
@@ -262,10 +281,12 @@ class KDFNet(nn.Module):
         ph, pw = (-h) % 32, (-w) % 32
         if ph or pw:
             x = F.pad(x, (0, pw, 0, ph))
-        if self.decoder_args is not None:
-            y = self._head(self.decoder(self.encoder(x), x))
-        else:
-            y = self._head(self._resnet_features(x))
+        features = (
+            self.decoder(self.encoder(x), x)
+            if self.decoder_args is not None
+            else self._resnet_features(x)
+        )
+        y = self._head(self.head, features)
         c = self._n_fields
         name = "kdf" if self.field == "distance" else "direction"
         fields, mask = y[:, :c], y[:, c:]
@@ -273,16 +294,23 @@ class KDFNet(nn.Module):
             per = self.num_keypoints * FIELDS[self.field]
             idx = objects.to(y.device).long().view(-1, 1) * per + torch.arange(per, device=y.device)
             fields = torch.gather(fields, 1, idx[:, :, None, None].expand(-1, -1, *y.shape[-2:]))
+        out = {name: fields, "mask": mask}
+        if self.amodal:
+            z = self._head(self.amodal_head, features)
+            if objects is not None and self.num_objects > 1:
+                idx = objects.to(z.device).long().view(-1, 1, 1, 1)
+                z = torch.gather(z, 1, idx.expand(-1, 1, *z.shape[-2:]))
+            out["amodal"] = z
         if self.decoder_args is not None:
-            fields, mask = self.decoder.upsample(fields), self.decoder.upsample(mask)
-        return {name: fields[..., :h, :w], "mask": mask[..., :h, :w]}
+            out = {k: self.decoder.upsample(v) for k, v in out.items()}
+        return {k: v[..., :h, :w] for k, v in out.items()}
 
-    def _head(self, y: torch.Tensor) -> torch.Tensor:
+    def _head(self, head: nn.Conv2d, y: torch.Tensor) -> torch.Tensor:
         if self.head_fp32 and torch.is_autocast_enabled(y.device.type):
             # the regression output in float32 under bf16/fp16 autocast: one cheap 1x1 conv
             with torch.autocast(y.device.type, enabled=False):
-                return self.head(y.float())
-        return self.head(y)
+                return head(y.float())
+        return head(y)
 
     def _resnet_features(self, x: torch.Tensor) -> torch.Tensor:
         e = self.encoder
@@ -325,7 +353,9 @@ class KDFNet(nn.Module):
 
         Returns:
             :class:`Prediction` (distances (N, K, H, W), mask (N, H, W), t (N, K, H, W), all
-            float32): NumPy arrays for NumPy input, tensors on the model's device for a tensor.
+            float32; ``amodal`` (N, H, W) the whole silhouette's probability for a network
+            with that head): NumPy arrays for NumPy input, tensors on the model's device for a
+            tensor.
         """
         r = self.r if r is None else float(r)
         o = self.object_index(obj_id)
@@ -338,6 +368,7 @@ class KDFNet(nn.Module):
             others = (1.0 - p[:, 0] - mask).clamp_(0.0, 1.0)  # any other object's class
         else:
             mask = torch.sigmoid(out["mask"].float())[:, 0]
+        amodal = torch.sigmoid(out["amodal"].float())[:, 0] if "amodal" in out else None
 
         def done(*fields):
             if as_numpy:
@@ -347,9 +378,9 @@ class KDFNet(nn.Module):
         if self.field == "direction":
             n, _, h, w = out["direction"].shape
             v = out["direction"].float().reshape(n, self.num_keypoints, 2, h, w).contiguous()
-            return done(None, mask, None, v, others)
+            return done(None, mask, None, v, others, amodal)
         t = out["kdf"].float().contiguous()
-        return done(_kdf.decode(t, r), mask, t, None, others)
+        return done(_kdf.decode(t, r), mask, t, None, others, amodal)
 
     def _eval_forward(self, images: Any, o: int, bf16: bool | None) -> dict[str, torch.Tensor]:
         """The raw outputs in eval mode (the mode restored after), object ``o``'s fields; bf16
@@ -411,6 +442,16 @@ class KDFNet(nn.Module):
             own = self.state_dict()
             sd = {k: v for k, v in obj["model"].items() if k in own and own[k].shape == v.shape}
             self.load_state_dict(sd, strict=False)
+            if self.amodal and "amodal_head.weight" not in sd and "head.weight" in sd:
+                self._amodal_from_segmentation()
+            if not self.amodal and "amodal_head.weight" in obj["model"]:
+                import warnings
+
+                warnings.warn(
+                    f"pretrained: {path} has an amodal head, which this network (amodal=False) "
+                    "leaves out; build it with amodal=True (kdfvote train --amodal) to keep it",
+                    stacklevel=2,
+                )
             return sorted(sd)
         found = obj.get("state_dict", obj) if isinstance(obj, dict) else None
         if not isinstance(found, dict):
@@ -425,6 +466,17 @@ class KDFNet(nn.Module):
             }
         self.encoder.load_state_dict(enc, strict=True)
         return sorted(f"encoder.{k}" for k in enc)
+
+    @torch.no_grad()
+    def _amodal_from_segmentation(self) -> None:
+        """Start the amodal head as the segmentation's logit of each object against the
+        background (the one mask logit for a single object): the seen silhouette, to grow."""
+        assert self.head.bias is not None and self.amodal_head.bias is not None
+        w, b = self.head.weight[self._n_fields :], self.head.bias[self._n_fields :]
+        if self.num_objects > 1:
+            w, b = w[1:] - w[:1], b[1:] - b[:1]
+        self.amodal_head.weight.copy_(w)
+        self.amodal_head.bias.copy_(b)
 
     def _load_imagenet(self) -> list[str]:
         if self.backbone_name != LITE0:
@@ -466,6 +518,7 @@ def _build(cls, model_args: dict, r: float, state: dict, meta: dict, map_locatio
         num_objects=int(model_args.get("num_objects", 1)),
         obj_ids=model_args.get("obj_ids"),
         decoder=model_args.get("decoder"),
+        amodal=bool(model_args.get("amodal", False)),
     )
     model.load_state_dict(state)
     model.checkpoint_meta = meta

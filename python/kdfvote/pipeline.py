@@ -467,6 +467,11 @@ def _silhouette_fit(given: Any, meta: dict[str, Any]) -> str:
     return str(given)
 
 
+def _seen(others: Any, index: int) -> np.ndarray | None:
+    """Image ``index``'s pixels of the network's other objects (None: a network of one)."""
+    return None if others is None else np.asarray(others[index]) > 0.5
+
+
 def _in_crop(res: Any, A_from: Any, A_to: Any) -> Any:
     """A vote's result moved from the pixels of crop ``A_from`` into those of ``A_to``: both
     (2, 3) maps from the image, scale and shift only (``kdfvote.data.augment.crop_around``)."""
@@ -973,9 +978,11 @@ class PoseEstimator:
     def _read(self, pred: Any, index: int, item: dict[str, Any], mask: np.ndarray) -> tuple:
         """The vote on image ``index`` of ``pred`` and, for the silhouette fit (:attr:`mesh`),
         the mask and other objects' pixels it compares with (None: a network of one object, or
-        no fit). With the item's extra views, each is the mean of this crop's and theirs in this
-        crop's pixels: the keypoints by :func:`kdfvote.voting.fuse.mean_vote`, the
-        probabilities pixel by pixel over the views that see the pixel."""
+        no fit). With the amodal head, the pixels of the object's whole silhouette that the
+        mask leaves out are added to those that may hide it (something is in front there).
+        With the item's extra views, each is the mean of this crop's and theirs in this crop's
+        pixels: the keypoints by :func:`kdfvote.voting.fuse.mean_vote`, the probabilities pixel
+        by pixel over the views that see the pixel."""
         res = self.vote(pred, mask, index=index)
         views = item.get("views")
         if views:
@@ -992,18 +999,28 @@ class PoseEstimator:
                         _in_crop(self.vote(more, m, index=j), view["crop"], item["crop"])
                     )
             res = mean_vote(results)
-        others = getattr(pred, "others", None)
         if self.mesh is None:  # no silhouette fit: nothing compares with the masks
             return res, mask, None
+        others, amodal = getattr(pred, "others", None), getattr(pred, "amodal", None)
+        whole = None
         if not views:
-            return res, mask, None if others is None else np.asarray(others[index]) > 0.5
-        crops = [v["crop"] for v in views]
-        fit_mask = _mean_in_crop(pred.mask[index], more.mask, crops, item["crop"])
-        fit_mask = fit_mask > self.mask_threshold
-        if not fit_mask.any():  # a sliver the other views do not see: fit to this crop's own
-            fit_mask = mask
-        if others is not None:
-            others = _mean_in_crop(others[index], more.others, crops, item["crop"]) > 0.5
+            fit_mask, others = mask, _seen(others, index)
+            if amodal is not None:
+                whole = amodal[index] > self.mask_threshold
+        else:
+            crops = [v["crop"] for v in views]
+            fit_mask = _mean_in_crop(pred.mask[index], more.mask, crops, item["crop"])
+            fit_mask = fit_mask > self.mask_threshold
+            if not fit_mask.any():  # a sliver the other views do not see: this crop's own
+                fit_mask = mask
+            if others is not None:
+                others = _mean_in_crop(others[index], more.others, crops, item["crop"]) > 0.5
+            if amodal is not None:
+                whole = _mean_in_crop(amodal[index], more.amodal, crops, item["crop"])
+                whole = whole > self.mask_threshold
+        if whole is not None:  # where the object is but is not seen: something is in front
+            hidden = whole & ~fit_mask
+            others = hidden if others is None else others | hidden
         return res, fit_mask, others
 
     def _scale_to_training(self, K: np.ndarray) -> float:

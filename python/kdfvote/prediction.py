@@ -50,6 +50,9 @@ class Prediction(NamedTuple):
         directions: (N, K, 2, H, W) float32 direction fields of a direction model, else None.
         others: (N, H, W) float32, for a network of several objects the probability that a
             pixel shows another of them (where this one may be hidden), else None.
+        amodal: (N, H, W) float32, for a network with the amodal head
+            (``KDFNet(amodal=True)``) the probability that a pixel lies within the object's
+            whole silhouette, hidden parts included, else None.
     """
 
     distances: Any
@@ -57,3 +60,4 @@ class Prediction(NamedTuple):
     t: Any
     directions: Any = None
     others: Any = None
+    amodal: Any = None

@@ -279,6 +279,12 @@ _FLAGS = [
         False,
         "--mesh: crops rendered at the input size",
     ),
+    (
+        "--amodal",
+        "amodal",
+        True,
+        "--mesh: an amodal head too (each object's whole silhouette, for the silhouette fit)",
+    ),
     ("--no-progress", "progress", False, "no progress bar"),
     ("--no-sync-bn", "sync_bn", False, "under torchrun: per-rank BatchNorm statistics"),
     ("--overwrite", "overwrite", True, "replace a run already in --out (default: refuse)"),

@@ -29,6 +29,7 @@ training image (``kdfvote train --mesh``, the shipped LM-O model). Item ``i`` sh
    :func:`kdfvote.data.augment.photometric` by the training set.
 
 Items: ``image`` (size, size, 3) uint8, ``mask`` (size, size) bool (the object's visible pixels),
+``amodal`` (size, size) bool (its whole silhouette, the hidden parts included),
 ``seg`` (size, size) int64 (0 background, ``o + 1`` object ``o``'s visible pixels, any object),
 ``keypoints_2d`` (K, 2) in the crop, ``K`` (the crop's camera), ``R``, ``t``, ``obj_id``,
 ``obj_index``, ``bbox`` (x, y, w, h of ``mask``), ``visib_fract``, ``crop`` (the (2, 3) affine from
@@ -353,7 +354,7 @@ class ObjectCrops:
             seen, whole = _visible_box(scene.mask(0), A), _visible_box(alone.mask(0), A)
             if seen is not None and whole is not None and not np.allclose(seen, whole, atol=0.5):
                 A = _crop_around(seen, draw, self.size)
-                Kc, scene, _, classes = self._render(o, R, t, A, setting)
+                Kc, scene, alone, classes = self._render(o, R, t, A, setting)
         seg = np.zeros((self.size, self.size), np.int64)
         rgb = scene.rgb.astype(np.float32)
         for k, c in enumerate(classes):  # instance k + 1 is mesh classes[k]
@@ -380,6 +381,7 @@ class ObjectCrops:
         return {
             "image": image,
             "mask": mask,
+            "amodal": alone.mask(0),
             "seg": seg,
             "keypoints_2d": project(self._kp[obj_id], Kc, R, t),
             "K": Kc,

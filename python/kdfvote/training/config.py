@@ -77,6 +77,9 @@ class TrainConfig:
             colours (black among them), procedural clutter and these photographs
             (``kdfvote.data.backgrounds.OverBackgrounds``; None: the set's black).
         decoder: efficientnet-lite0's decoder settings (``kdfvote.model.DEFAULT_DECODER``).
+        amodal: dataset "mesh": train the network's amodal head too, each object's whole
+            silhouette with its hidden parts (``KDFNet(amodal=True)``), which the silhouette fit
+            then compares with; from weights without the head, it starts as the segmentation.
         field: "distance" (KDFNet's fields, soft-L1) or "direction" (PVNet's unit vectors,
             smooth-L1 over the object's pixels), ``kdfvote.model.FIELDS``.
         crop: "object" (``crop_around``: the object's box scaled to ``input_size``) or "window"
@@ -154,6 +157,7 @@ class TrainConfig:
     specular: list[float] = dataclasses.field(default_factory=lambda: [0.0, 0.0])
     backgrounds: str | None = None
     decoder: dict[str, Any] | None = None
+    amodal: bool = False
     field: str = "distance"
     crop: str = "object"
     backbone: str = "resnet18"
@@ -325,6 +329,10 @@ def _check_mesh_data(c: TrainConfig, need_data: bool) -> None:
         raise ValueError(f"obj_ids: expected a list of ints >= 0, got {c.obj_ids!r}")
     if c.decoder is not None and not isinstance(c.decoder, dict):
         raise ValueError(f"decoder: expected a dict of settings, got {c.decoder!r}")
+    if not isinstance(c.amodal, bool):
+        raise ValueError(f"amodal: expected true or false, got {c.amodal!r}")
+    if c.amodal and c.dataset != "mesh":
+        raise ValueError(f"amodal: needs dataset 'mesh' (whole silhouettes), got {c.dataset!r}")
     if c.dataset != "mesh" or not need_data:
         return
     if not c.meshes or not isinstance(c.meshes, (list, tuple)):

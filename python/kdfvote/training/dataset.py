@@ -196,6 +196,11 @@ class KDFTrainingSet(Dataset):
             "mask": torch.from_numpy(mask.astype(np.float32)),
             "keypoints": torch.from_numpy(kp.astype(np.float32)),
         }
+        if "amodal" in item:  # the whole silhouette (ObjectCrops), for a network's amodal head
+            amodal = np.asarray(item["amodal"]) != 0
+            if amodal.shape != (h, w):
+                raise ValueError(f"item['amodal']: expected ({h}, {w}), got {amodal.shape}")
+            out["amodal"] = torch.from_numpy(amodal.astype(np.float32))
         if "seg" in item:  # several objects: which one, and the segmentation over the classes
             out["seg"] = torch.from_numpy(np.asarray(item["seg"], dtype=np.int64))
             out["obj_index"] = int(item["obj_index"])

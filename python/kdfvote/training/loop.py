@@ -58,6 +58,7 @@ class RunSummary:
         steps: optimisation steps done in total (including those before a resume).
         epoch: epochs completed (fractional).
         loss, loss_kdf, loss_mask: losses at the last step.
+        loss_amodal: the amodal head's loss at the last step (nan: no such head).
         images_per_s: training throughput of this invocation (data loading included), all
             ranks together.
         elapsed_s: wall time of this invocation.
@@ -78,6 +79,7 @@ class RunSummary:
     device: str
     history: list[dict[str, Any]] = field(default_factory=list, repr=False)
     world_size: int = 1
+    loss_amodal: float = math.nan
 
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
@@ -262,6 +264,7 @@ def _model_and_optimiser(
         num_objects=len(obj_ids) if obj_ids else 1,
         obj_ids=obj_ids,
         decoder=config.decoder,
+        amodal=config.amodal,
     ).to(device)
     model = model.to(memory_format=torch.channels_last)
     optimizer = torch.optim.AdamW(_param_groups(model, config.weight_decay), lr=config.lr)
@@ -438,9 +441,14 @@ def _step(
     else:  # several objects: cross-entropy over the classes
         l_mask = segmentation_loss(out["mask"].float(), batch["seg"].to(device))
     loss = l_kdf + config.mask_weight * l_mask
+    losses = {"loss_kdf": l_kdf, "loss_mask": l_mask}
+    if "amodal" in out:  # the whole silhouette, hidden parts included: as a one-object mask
+        amodal = batch["amodal"].to(device, non_blocking=True)
+        losses["loss_amodal"] = mask_loss(out["amodal"].float(), amodal)
+        loss = loss + config.mask_weight * losses["loss_amodal"]
     lr = _backward(run, loss, step, on_backward)
     # every rank's slice has the same size
-    return {"loss": loss, "loss_kdf": l_kdf, "loss_mask": l_mask}, lr, image.shape[0] * run.world
+    return {"loss": loss, **losses}, lr, image.shape[0] * run.world
 
 
 def _backward(run: _Run, loss: torch.Tensor, step: int, on_backward: Callable | None) -> float:
@@ -492,8 +500,8 @@ class _Metrics:
             both = torch.stack([v.detach().float() for v in vals.values()])
             torch.distributed.all_reduce(both)
             vals = dict(zip(vals, both / self.world, strict=True))
-        for key, v in vals.items():
-            self.window[key] += float(v.detach())
+        for key, v in vals.items():  # loss_amodal too, for a network with that head
+            self.window[key] = self.window.get(key, 0.0) + float(v.detach())
         self.last = {key: float(v.detach()) for key, v in vals.items()}
 
     def row(self, step: int, steps_per_epoch: int, lr: float) -> dict[str, Any]:
@@ -605,5 +613,6 @@ def train(
         device=str(run.device),
         history=loop.metrics.history,
         world_size=run.world,
-        **loop.metrics.last,
+        **{k: v for k, v in loop.metrics.last.items() if k in _LOSSES},
+        loss_amodal=loop.metrics.last.get("loss_amodal", math.nan),
     )
