@@ -420,3 +420,23 @@ def test_train_mesh_rejects_bad_input(tmp_path, capsys):
     assert main(["train", "--mesh", str(tmp_path / "a.ply"), "--K", "1,2,3"]) != 0
     assert "expected 4 floats" in capsys.readouterr().err
     assert not (tmp_path / "run").exists()  # nothing written on a bad setting
+
+
+def test_painted_occluders_are_flat_or_textured(tmp_path):
+    """The painted occluder of no class: a flat colour, or with photographs half of the time a
+    window of one (a textured thing in front, as LM-O's benchvise)."""
+    from kdfvote.data.object_crops import _paint_shape
+
+    rng = np.random.default_rng(0)
+    for k in range(2):
+        cv2.imwrite(str(tmp_path / f"p{k}.png"), rng.integers(0, 256, (60, 80, 3), dtype=np.uint8))
+    photos = PhotoBackgrounds(tmp_path)
+    image = np.zeros((64, 64, 3), np.uint8)
+    kinds = []
+    for seed in range(12):
+        out, covered = _paint_shape(np.random.default_rng(seed), image, photos)
+        assert covered.any() and not out[~covered].any(), "only the shape is painted"
+        kinds.append(len(np.unique(out[covered], axis=0)) > 1)
+        flat, _ = _paint_shape(np.random.default_rng(seed), image)
+        assert len(np.unique(flat[flat.any(axis=2)], axis=0)) == 1
+    assert any(kinds) and not all(kinds), kinds

@@ -20,7 +20,9 @@ training image (``kdfvote train --mesh``, the shipped LM-O model). Item ``i`` sh
    and the same scene rendered again through it.
 3. **Clutter**: 0-2 other meshes in front of the object (occluders, 0.7-0.95 of its depth, aimed
    near it), 0-3 beside and behind it (distractors), each in its own colours or a random flat
-   colour, and sometimes a flat random shape painted over everything (an occluder of no class).
+   colour, and sometimes a random shape painted over everything (an occluder of no class): of a
+   flat colour or, half of the time with photographs, of a window of one (a textured thing in
+   front).
 4. **Light and camera**: a random light direction and ambient level, a white highlight of a
    strength drawn from ``specular`` (Blinn-Phong, exponent log-uniform in 8-128; off by default)
    as glossy plastic and metal show one, a colour gain per object,
@@ -369,7 +371,7 @@ class ObjectCrops:
         )
         mask = scene.mask(0).copy()
         if rng.random() < 0.3:
-            image, covered = _paint_shape(rng, image)
+            image, covered = _paint_shape(rng, image, self.photos)
             mask &= ~covered
             seg[covered] = 0
         ys, xs = np.nonzero(mask)
@@ -424,8 +426,12 @@ def _visible_box(mask: np.ndarray, A: np.ndarray) -> tuple[float, ...] | None:
     return ((x0 - ox) / f, (y0 - oy) / f, (x1 - ox) / f, (y1 - oy) / f)
 
 
-def _paint_shape(rng: np.random.Generator, image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """A flat random polygon or ellipse over the image; returns the image and its coverage."""
+def _paint_shape(
+    rng: np.random.Generator, image: np.ndarray, photos: PhotoBackgrounds | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """A random polygon or ellipse over the image, of a flat colour or, half of the time with
+    ``photos``, of a window of a photograph (something in front that has no class and has a
+    texture, as LM-O's benchvise); returns the image and its coverage."""
     import cv2
 
     h, w = image.shape[:2]
@@ -440,5 +446,8 @@ def _paint_shape(rng: np.random.Generator, image: np.ndarray) -> tuple[np.ndarra
         cv2.fillPoly(cover, [pts.astype(np.int32)], 1)
     covered = cover.astype(bool)
     out = image.copy()
-    out[covered] = rng.integers(0, 256, 3).astype(np.uint8)
+    if photos is not None and rng.random() < 0.5:
+        out[covered] = photos.sample(rng, w, h)[covered]
+    else:
+        out[covered] = rng.integers(0, 256, 3).astype(np.uint8)
     return out, covered
