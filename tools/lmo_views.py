@@ -3,7 +3,7 @@ its silhouette fit should move (``silhouette_fit=``), chosen on held-out renders
 frames.
 
     python tools/lmo_views.py [MODEL] [--backgrounds /work/bg/test] [--n 160] [--views 1,3,5] \
-        [--fits depth,pose] [--json FILE]
+        [--fits depth,pose] [--occlude] [--json FILE]
 
 MODEL is a training checkpoint or ``lmo``, the shipped model (the default). The renders are the
 model's own training recipe (read from its checkpoint, as ``tools/lmo_probe.py`` draws them)
@@ -11,11 +11,13 @@ over photographs it did not train over, each drawn on a canvas twice as wide as 
 (the object's box 2.6x, not 1.1-1.5x), so that the estimator cuts its crops out of a larger
 image as it does out of a camera frame. Each render is posed from its object's box (the visible
 one) with every count of ``--views`` and every fit of ``--fits`` (the silhouette fit against
-the BOP models under ``--root``). Printed and written: per count and fit, the median keypoint
-error (px of the canvas, the
-keypoints as the pose used them), the ADD(-S) share (10 % of the diameter; ADD-S for the eggbox
-and the glue) and the seconds per estimate. The count and the fit stored with the weights are
-``tools/ship_lmo.py --views N --silhouette-fit FIT``.
+the BOP models under ``--root``). With ``--occlude`` each render is first partly hidden behind a
+piece of another held-out photograph (:func:`occlude`: 10-70 % of the object), as LM-O's objects
+are behind things the network has no class for. Printed and written: per count and fit, the
+median keypoint error (px of the canvas, the keypoints as the pose used them), the ADD(-S) share
+(10 % of the diameter; ADD-S for the eggbox and the glue) and the seconds per estimate. The
+count and the fit stored with the weights are ``tools/ship_lmo.py --views N --silhouette-fit
+FIT``.
 """
 
 from __future__ import annotations
@@ -48,7 +50,47 @@ def renders(config: dict, root: Path, backgrounds: Path, n: int):
     return crops
 
 
-def measure(estimators, crops, counts: list[int], fits: list[str], root: Path) -> dict[str, Any]:
+def occlude(item: dict, rng: np.random.Generator, photos) -> dict:
+    """``item`` with a piece of a held-out photograph over part of its object, as an object the
+    network has no class for hides it (the benchvise in LM-O): an ellipse or polygon of texture
+    whose centre is on the object, redrawn until 30-90 % of the object stays in view. ``mask``,
+    ``bbox`` and ``visib_fract`` follow what is still visible."""
+    import cv2
+
+    seen = item["mask"]
+    ys, xs = np.nonzero(seen)
+    side = max(np.ptp(xs), np.ptp(ys), 8)
+    h, w = seen.shape
+    for _ in range(20):
+        cover = np.zeros((h, w), np.uint8)
+        j = int(rng.integers(len(xs)))
+        c = (int(xs[j]), int(ys[j]))
+        if rng.random() < 0.5:
+            axes = tuple(int(v) for v in rng.uniform(0.25, 0.6, 2) * side)
+            cv2.ellipse(cover, c, axes, float(rng.uniform(0, 180)), 0, 360, 1, -1)
+        else:
+            r = int(0.5 * side)
+            pts = np.array(c) + rng.integers(-r, r + 1, size=(int(rng.integers(3, 7)), 2))
+            cv2.fillPoly(cover, [pts.astype(np.int32)], 1)
+        left = seen & ~cover.astype(bool)
+        frac = left.sum() / seen.sum()
+        if 0.3 <= frac <= 0.9:
+            break
+    else:
+        return item
+    image = item["image"].copy()
+    hidden = cover.astype(bool)
+    image[hidden] = photos.sample(rng, w, h)[hidden]
+    ys, xs = np.nonzero(left)
+    box = np.array([xs.min(), ys.min(), np.ptp(xs), np.ptp(ys)], float)
+    vis = float(item.get("visib_fract", 1.0)) * frac
+    return {**item, "image": image, "mask": left, "bbox": box, "visib_fract": vis}
+
+
+def measure(estimators, crops, settings: list[tuple], root: Path, occluders=None) -> dict[str, Any]:
+    """Per setting ``(views, fit)``: the median keypoint error, the ADD(-S) share and the
+    seconds per estimate; each render occluded first (:func:`occlude`) when ``occluders`` are
+    photographs."""
     from tqdm import tqdm
 
     from kdfvote.data.mesh import load_mesh
@@ -56,10 +98,11 @@ def measure(estimators, crops, counts: list[int], fits: list[str], root: Path) -
 
     meshes = {i: load_mesh(root / "models" / f"obj_{i:06d}.ply") for i in estimators}
     points = {i: m.vertices[:: max(1, len(m.vertices) // 2000)] for i, m in meshes.items()}
-    settings = [(v, f) for v in counts for f in fits]
     rows: dict[tuple, list[dict[str, float]]] = {k: [] for k in settings}
     for i in tqdm(range(len(crops)), desc="held-out renders", unit="render"):
         item = crops[i]
+        if occluders is not None:
+            item = occlude(item, np.random.default_rng(1000 + i), occluders)
         o = int(item["obj_id"])
         for v, f in settings:
             est = estimators[o].with_mesh(meshes[o]).with_views(v).with_silhouette_fit(f)
@@ -98,6 +141,9 @@ def main(argv=None) -> int:
     p.add_argument("--n", type=int, default=160, help="renders")
     p.add_argument("--views", default="1,3,5", help="the counts to compare, e.g. 1,3,5")
     p.add_argument("--fits", default="depth", help="the silhouette fits to compare: depth,pose")
+    p.add_argument(
+        "--occlude", action="store_true", help="hide each object partly behind a photograph"
+    )
     p.add_argument("--json", type=Path, default=None)
     a = p.parse_args(argv)
     try:
@@ -122,9 +168,16 @@ def main(argv=None) -> int:
             estimators[next(iter(estimators))].with_views(v)
         except (TypeError, ValueError) as e:
             p.error(f"--views: {e}")
-    out = {"model": a.model, "n": a.n, "canvas": CANVAS, "backgrounds": str(a.backgrounds)}
+    out = {"model": a.model, "n": a.n, "canvas": CANVAS, "backgrounds": str(a.backgrounds),
+           "occlude": a.occlude}  # fmt: skip
     crops = renders(config, a.root, a.backgrounds, a.n)
-    out["views"] = measure(estimators, crops, counts, fits, a.root)
+    occluders = None
+    if a.occlude:
+        from kdfvote.data.backgrounds import PhotoBackgrounds
+
+        occluders = PhotoBackgrounds(a.backgrounds)
+    settings = [(v, f) for v in counts for f in fits]
+    out["views"] = measure(estimators, crops, settings, a.root, occluders)
     print("| views | fit | median keypoint error | ADD(-S) | s per estimate |")
     print("|--:|:--|--:|--:|--:|")
     for k, s in out["views"].items():
