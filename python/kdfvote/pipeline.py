@@ -467,11 +467,6 @@ def _silhouette_fit(given: Any, meta: dict[str, Any]) -> str:
     return str(given)
 
 
-def _seen(others: Any, index: int) -> np.ndarray | None:
-    """Image ``index``'s pixels of the network's other objects (None: a network of one)."""
-    return None if others is None else np.asarray(others[index]) > 0.5
-
-
 def _in_crop(res: Any, A_from: Any, A_to: Any) -> Any:
     """A vote's result moved from the pixels of crop ``A_from`` into those of ``A_to``: both
     (2, 3) maps from the image, scale and shift only (``kdfvote.data.augment.crop_around``)."""
@@ -1004,7 +999,8 @@ class PoseEstimator:
         others, amodal = getattr(pred, "others", None), getattr(pred, "amodal", None)
         whole = None
         if not views:
-            fit_mask, others = mask, _seen(others, index)
+            fit_mask = mask
+            others = None if others is None else np.asarray(others[index]) > 0.5
             if amodal is not None:
                 whole = amodal[index] > self.mask_threshold
         else:
