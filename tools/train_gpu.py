@@ -25,7 +25,9 @@ steps is set from the rate measured first (renders from the loader and the netwo
 device, the slower of the two), so that the cosine schedule ends inside the budget. While it
 trains, a thread turns each new checkpoint into compact weights under ``--out`` (``lmo-gpu.pt``,
 float16, with ``metrics.jsonl`` and ``config.json``), so a run stopped at the machine's limit
-still leaves its last milestone. ``--device cpu --minutes 0.5`` is the smoke test of the script.
+still leaves its last milestone. ``--amodal`` trains the amodal head as well (``kdfvote train
+--amodal``; from weights without it, the head starts from the segmentation). ``--device cpu
+--minutes 0.5`` is the smoke test of the script.
 """
 
 from __future__ import annotations
@@ -86,6 +88,7 @@ def train_args(data: Path, run_dir: Path, a: argparse.Namespace, lr: float) -> l
         *("--pretrained", str(a.start), "--n", str(a.n), "--lr", f"{lr:g}"),
         *("--warmup", str(a.warmup), "--workers", str(a.workers), "--device", a.device),
         *("--seed", str(a.seed), "--log-every", "10", "--no-progress", "--out", str(run_dir)),
+        *(("--amodal",) if a.amodal else ()),
     ]
 
 
@@ -191,6 +194,9 @@ def main(argv=None) -> int:
     p.add_argument("--warmup", type=int, default=100)
     p.add_argument("--n", type=int, default=400_000, help="scenes per epoch")
     p.add_argument("--seed", type=int, default=6, help="scenes no CPU run has seen")
+    p.add_argument(
+        "--amodal", action="store_true", help="train the amodal head too (kdfvote train --amodal)"
+    )
     p.add_argument("--run-dir", type=Path, default=Path("/tmp/kdfvote-gpu-run"))
     a = p.parse_args(argv)
     if a.stage:
