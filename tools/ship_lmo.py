@@ -98,16 +98,17 @@ def training_facts(meta: dict, logs: list[Path] | None, earlier: dict | None = N
 
 
 def average_into(model, paths: list[str]) -> None:
-    """``model``'s weights become the mean of its own and those of the checkpoints ``paths``
-    (float tensors; integer ones, such as BatchNorm's step counts, stay the model's)."""
+    """``model``'s weights become the mean of its own and those of ``paths``, checkpoints or
+    weights files such as the shipped ``lmo.pt`` (float tensors; integer ones, such as
+    BatchNorm's step counts, stay the model's)."""
     import torch
 
-    from kdfvote.checkpoint import load_checkpoint
+    from kdfvote.model import load_model
 
     state = model.state_dict()
     total = {k: v.double().clone() for k, v in state.items() if v.is_floating_point()}
     for path in paths:
-        other = load_checkpoint(path)["model"]
+        other = load_model(path).state_dict()
         if set(other) != set(state):
             raise SystemExit(f"--average: {path} is not the same network (other tensor names)")
         for k in total:
