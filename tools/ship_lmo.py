@@ -6,9 +6,10 @@ of their meshes only) into the shipped ``pretrained/lmo.pt`` and ``lmo.onnx``.
     python tools/ship_lmo.py runs/lmo6/checkpoint.pt --continues python/kdfvote/pretrained/lmo.pt \
         --log runs/lmo6/metrics.jsonl     # the earlier runs' facts from the shipped weights
 
-0. with ``--average CKPT ...``: the weights are the uniform average of CHECKPOINT's and those
-   (a "model soup" of runs that continued the same weights: tensor by tensor, BatchNorm's
-   running statistics too), recorded in ``meta["trained"]["averaged"]``;
+0. with ``--average CKPT ...``: the weights are the average of CHECKPOINT's and those, uniform
+   or with ``--weights`` (a "model soup" of runs that continued the same weights: tensor by
+   tensor, BatchNorm's running statistics too; weights without the amodal head join with it
+   started from their segmentation), recorded in ``meta["trained"]["averaged"]``;
 1. writes the weights (:func:`kdfvote.weights.save_weights`, float16; the network has no tensor
    large enough for int8) with the training facts in ``meta["trained"]`` (steps, images, wall time
    from the log, the data: meshes, photographs, pose ranges);
@@ -97,29 +98,47 @@ def training_facts(meta: dict, logs: list[Path] | None, earlier: dict | None = N
     }
 
 
-def average_into(model, paths: list[str]) -> None:
-    """``model``'s weights become the mean of its own and those of ``paths``, checkpoints or
-    weights files such as the shipped ``lmo.pt`` (float tensors; integer ones, such as
-    BatchNorm's step counts, stay the model's)."""
+def average_into(model, paths: list[str], weights: list[float] | None = None) -> None:
+    """``model``'s weights become the weighted mean of its own and those of ``paths``
+    (checkpoints or weights files such as the shipped ``lmo.pt``); ``weights`` has one entry per
+    network, the model's first, uniform when ``None``.
+
+    Each file is loaded into a copy of ``model`` (``load_pretrained``), so one without the amodal
+    head joins with its head started from its segmentation; every other tensor must be there with
+    the model's shape. Integer tensors, such as BatchNorm's step counts, stay the model's.
+    """
+    import copy
+    import math
+
     import torch
 
-    from kdfvote.model import load_model
-
-    state = model.state_dict()
-    total = {k: v.double().clone() for k, v in state.items() if v.is_floating_point()}
-    for path in paths:
-        other = load_model(path).state_dict()
-        if set(other) != set(state):
-            raise SystemExit(f"--average: {path} is not the same network (other tensor names)")
-        for k in total:
-            if other[k].shape != state[k].shape:
-                raise SystemExit(f"--average: {path}: {k} has shape {tuple(other[k].shape)}")
-            total[k] += other[k].double()
     n = len(paths) + 1
+    w = [1.0 / n] * n if weights is None else [float(x) for x in weights]
+    if len(w) != n or not all(math.isfinite(x) and x >= 0 for x in w) or sum(w) <= 0:
+        raise SystemExit(f"--weights: expected {n} non-negative numbers, got {weights}")
+    w = [x / sum(w) for x in w]
+    state = model.state_dict()
+    floats = [k for k, v in state.items() if v.is_floating_point()]
+    total = {k: state[k].double() * w[0] for k in floats}
+    # a head that load_pretrained starts from the segmentation, when the file has none
+    derived = {k for k in state if k.startswith("amodal_head.")}
+    for path, wi in zip(paths, w[1:], strict=True):
+        other = copy.deepcopy(model)
+        try:
+            loaded = set(other.load_pretrained(path))
+        except (ValueError, RuntimeError) as e:
+            raise SystemExit(f"--average: {path}: {e}") from e
+        missing = sorted(set(state) - loaded - derived)
+        if missing:
+            raise SystemExit(
+                f"--average: {path} is not the same network: {len(missing)} tensors missing or "
+                f"of another shape, e.g. {missing[:3]}"
+            )
+        theirs = other.state_dict()
+        for k in floats:
+            total[k] += theirs[k].double() * wi
     with torch.no_grad():
-        model.load_state_dict(
-            {**state, **{k: (v / n).to(state[k].dtype) for k, v in total.items()}}
-        )
+        model.load_state_dict({**state, **{k: v.to(state[k].dtype) for k, v in total.items()}})
 
 
 def keypoint_scale(model, root: Path, backgrounds: Path, n: int) -> float:
@@ -179,8 +198,17 @@ def main(argv=None) -> int:
         nargs="+",
         default=[],
         metavar="CKPT",
-        help="average CHECKPOINT's weights with these runs' (the same network, continued from "
-        "the same weights)",
+        help="average CHECKPOINT's weights with these (checkpoints or weights files of the same "
+        "network, continued from the same weights; one without the amodal head joins with its "
+        "head started from its segmentation)",
+    )
+    p.add_argument(
+        "--weights",
+        type=float,
+        nargs="+",
+        default=None,
+        metavar="W",
+        help="with --average: one weight per network, CHECKPOINT's first (uniform by default)",
     )
     p.add_argument("--views", type=int, default=None, help="crops per estimate to store (1-5)")
     p.add_argument("--silhouette-fit", default=None, help="the fit to store: depth or pose")
@@ -195,6 +223,11 @@ def main(argv=None) -> int:
         p.error(f"--silhouette-fit: expected one of {SILHOUETTE_FITS}, got {args.silhouette_fit!r}")
     if args.views is not None and not 1 <= args.views <= len(VIEW_SHIFTS) + 1:
         p.error(f"--views: expected a count in 1-{len(VIEW_SHIFTS) + 1}, got {args.views}")
+    if args.weights is not None and len(args.weights) != len(args.average) + 1:
+        p.error(
+            f"--weights: expected {len(args.average) + 1} weights (CHECKPOINT and each --average), "
+            f"got {len(args.weights)}"
+        )
     if args.scale_crops < 8:
         p.error(f"--scale-crops: expected at least 8 renders, got {args.scale_crops}")
     earlier = earlier_facts(args.continues)
@@ -203,13 +236,15 @@ def main(argv=None) -> int:
 
     model = load_model(args.checkpoint)
     if args.average:
-        average_into(model, args.average)
+        average_into(model, args.average, args.weights)
     meta = dict(model.checkpoint_meta)
     meta["object"] = dict(meta["object"], name="lmo")
     meta["trained"] = training_facts(meta, args.log, earlier)
     if args.average:
         names = [args.checkpoint, *args.average]
         meta["trained"]["averaged"] = [str(Path(*Path(n).parts[-2:])) for n in names]
+        if args.weights is not None:
+            meta["trained"]["averaged_weights"] = [x / sum(args.weights) for x in args.weights]
     if args.keypoint_scale is not None:
         scale = keypoint_scale(model, args.root, args.keypoint_scale, args.scale_crops)
         meta["vote"] = {**(meta.get("vote") or {}), "keypoint_scale": scale}
