@@ -15,9 +15,10 @@ the BOP models under ``--root``). With ``--occlude`` each render is first partly
 piece of another held-out photograph (:func:`occlude`: 10-70 % of the object), as LM-O's objects
 are behind things the network has no class for. Printed and written: per count and fit, the
 median keypoint error (px of the canvas, the keypoints as the pose used them), the ADD(-S) share
-(10 % of the diameter; ADD-S for the eggbox and the glue) and the seconds per estimate. The
-count and the fit stored with the weights are ``tools/ship_lmo.py --views N --silhouette-fit
-FIT``.
+(10 % of the diameter; ADD-S for the eggbox and the glue), the relative depth error's quartiles
+(estimated over true distance minus 1, %; also per object in the JSON) and the seconds per
+estimate. The count and the fit stored with the weights are ``tools/ship_lmo.py --views N
+--silhouette-fit FIT``.
 """
 
 from __future__ import annotations
@@ -112,7 +113,9 @@ def measure(estimators, crops, settings: list[tuple], root: Path, occluders=None
                     warnings.simplefilter("ignore")
                     pose = est.estimate(item["image"], item["K"], roi=item["bbox"])
             except ValueError:
-                rows[v, f].append({"obj_id": o, "error": np.inf, "add": 0.0, "s": np.nan})
+                rows[v, f].append(
+                    {"obj_id": o, "error": np.inf, "add": 0.0, "s": np.nan, "depth": np.nan}
+                )
                 continue
             s = time.perf_counter() - start
             e = np.hypot(*(pose.keypoints_2d - item["keypoints_2d"]).T)
@@ -120,16 +123,31 @@ def measure(estimators, crops, settings: list[tuple], root: Path, occluders=None
             dist = add_s(pose.R, pose.t, item["R"], item["t"], points[o], symmetric=o in SYMMETRIC)
             good = float(dist) < 0.1 * meshes[o].diameter
             err = float(np.median(e)) if e.size else np.inf
-            rows[v, f].append({"obj_id": o, "error": err, "add": float(good), "s": s})
+            depth = float(pose.t[2] / item["t"][2] - 1)  # along the optical axis
+            rows[v, f].append(
+                {"obj_id": o, "error": err, "add": float(good), "s": s, "depth": depth}
+            )
     return {
         f"{v} {f}": {
             "n": len(r),
             "median_px": float(np.median([x["error"] for x in r])),
             "add_s": float(100 * np.mean([x["add"] for x in r])),
             "seconds": float(np.nanmedian([x["s"] for x in r])),
+            "depth_pct": _depth_pct(r),
+            "depth_pct_per_object": {
+                str(o): _depth_pct([x for x in r if x["obj_id"] == o])
+                for o in sorted({x["obj_id"] for x in r})
+            },
         }
         for (v, f), r in rows.items()
     }
+
+
+def _depth_pct(rows: list[dict[str, float]]) -> list[float]:
+    """The 25th, 50th and 75th percentiles of the relative depth error (%, estimated over true
+    distance along the optical axis, minus 1) over the estimates that were made."""
+    d = [x["depth"] for x in rows if np.isfinite(x["depth"])]
+    return [float(v) for v in np.percentile(d, [25, 50, 75]) * 100] if d else [np.nan] * 3
 
 
 def main(argv=None) -> int:
@@ -178,11 +196,15 @@ def main(argv=None) -> int:
         occluders = PhotoBackgrounds(a.backgrounds)
     settings = [(v, f) for v in counts for f in fits]
     out["views"] = measure(estimators, crops, settings, a.root, occluders)
-    print("| views | fit | median keypoint error | ADD(-S) | s per estimate |")
-    print("|--:|:--|--:|--:|--:|")
+    print(
+        "| views | fit | median keypoint error | ADD(-S) | depth error quartiles | s per estimate |"
+    )
+    print("|--:|:--|--:|--:|--:|--:|")
     for k, s in out["views"].items():
         v, f = k.split()
-        print(f"| {v} | {f} | {s['median_px']:.2f} px | {s['add_s']:.1f} % | {s['seconds']:.2f} |")
+        q = "/".join(f"{x:+.2f}" for x in s["depth_pct"])
+        px, add, sec = f"{s['median_px']:.2f} px", f"{s['add_s']:.1f} %", f"{s['seconds']:.2f}"
+        print(f"| {v} | {f} | {px} | {add} | {q} % | {sec} |")
     if a.json is not None:
         from kdfvote._io import atomic_write
 
