@@ -98,10 +98,10 @@ def training_facts(meta: dict, logs: list[Path] | None, earlier: dict | None = N
     }
 
 
-def average_into(model, paths: list[str], weights: list[float] | None = None) -> None:
+def average_into(model, paths: list[str], weights: list[float] | None = None) -> list[float]:
     """``model``'s weights become the weighted mean of its own and those of ``paths``
     (checkpoints or weights files such as the shipped ``lmo.pt``); ``weights`` has one entry per
-    network, the model's first, uniform when ``None``.
+    network, the model's first, uniform when ``None``. Returns the weights used, summing to 1.
 
     Each file is loaded into a copy of ``model`` (``load_pretrained``), so one without the amodal
     head joins with its head started from its segmentation; every other tensor must be there with
@@ -139,6 +139,7 @@ def average_into(model, paths: list[str], weights: list[float] | None = None) ->
             total[k] += theirs[k].double() * wi
     with torch.no_grad():
         model.load_state_dict({**state, **{k: v.to(state[k].dtype) for k, v in total.items()}})
+    return w
 
 
 def keypoint_scale(model, root: Path, backgrounds: Path, n: int) -> float:
@@ -236,7 +237,7 @@ def main(argv=None) -> int:
 
     model = load_model(args.checkpoint)
     if args.average:
-        average_into(model, args.average, args.weights)
+        used = average_into(model, args.average, args.weights)
     meta = dict(model.checkpoint_meta)
     meta["object"] = dict(meta["object"], name="lmo")
     meta["trained"] = training_facts(meta, args.log, earlier)
@@ -244,7 +245,7 @@ def main(argv=None) -> int:
         names = [args.checkpoint, *args.average]
         meta["trained"]["averaged"] = [str(Path(*Path(n).parts[-2:])) for n in names]
         if args.weights is not None:
-            meta["trained"]["averaged_weights"] = [x / sum(args.weights) for x in args.weights]
+            meta["trained"]["averaged_weights"] = used
     if args.keypoint_scale is not None:
         scale = keypoint_scale(model, args.root, args.keypoint_scale, args.scale_crops)
         meta["vote"] = {**(meta.get("vote") or {}), "keypoint_scale": scale}
