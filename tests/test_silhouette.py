@@ -62,6 +62,31 @@ def test_pixels_of_other_objects_may_hide_it(box, truth):
     assert blind.iou < 0.8, blind
 
 
+def _coverage(box, t, n=4) -> np.ndarray:
+    """The share of each pixel the box covers at ``(R, t)``: rendered n x n finer, averaged."""
+    Kn = K.copy()
+    Kn[:2] *= n
+    Kn[:2, 2] += (n - 1) / 2  # pixel centres: pixel u of the fine image is (u - (n-1)/2) / n
+    fine = render(box, (R, t), Kn, 128 * n, 128 * n).mask(0)
+    return fine.reshape(128, n, 128, n).mean(axis=(1, 3))
+
+
+def test_probabilities_fix_the_depth_between_pixels(box, truth):
+    """A float mask is weighed pixel by pixel (the soft IoU): 0/1 floats fit as the bool mask
+    does; the share of each outline pixel the object covers puts the depth within 0.2 %, where
+    the same map's threshold at 0.5 moves the outline to whole pixels and errs more."""
+    for off in (0.93, 1.05):
+        as_bool = fit_depth(box, R, T * off, K, truth)
+        as_float = fit_depth(box, R, T * off, K, truth.astype(np.float32))
+        assert as_float == as_bool
+        cover = _coverage(box, T)
+        soft = abs(fit_depth(box, R, T * off, K, cover).scale * off - 1)
+        hard = abs(fit_depth(box, R, T * off, K, cover >= 0.5).scale * off - 1)
+        assert soft < 0.002 and soft < hard / 2, (off, soft, hard)
+    half = fit_depth(box, R, T, K, truth * np.float32(0.5))  # unsure everywhere: a lower IoU
+    assert half.scale == 1.0 and half.iou == pytest.approx(0.5, abs=0.01)
+
+
 def test_out_of_range_stops_at_its_end(box, truth):
     far = 1.5  # beyond DEPTH_SEARCH: the fit goes as near as it may
     fit = fit_depth(box, R, T * far, K, truth)
@@ -71,8 +96,13 @@ def test_out_of_range_stops_at_its_end(box, truth):
 def test_bad_input_is_named(box, truth):
     with pytest.raises(ValueError, match="mask: no object pixel"):
         fit_depth(box, R, T, K, np.zeros_like(truth))
-    with pytest.raises(TypeError, match="mask: expected a bool"):
+    with pytest.raises(TypeError, match="mask: expected a bool array or float probabilities"):
         fit_depth(box, R, T, K, truth.astype(np.uint8))
+    for bad, why in [(1.5, r"got values in \[0.0, 1.5\]$"), (np.nan, "and NaN or inf")]:
+        p = truth.astype(np.float64)
+        p[60, 60] = bad
+        with pytest.raises(ValueError, match=r"mask: expected probabilities in \[0, 1\].* " + why):
+            fit_depth(box, R, T, K, p)
     with pytest.raises(ValueError, match="others: expected the mask's shape"):
         fit_depth(box, R, T, K, truth, np.zeros((10, 10), bool))
     with pytest.raises(ValueError, match="t: expected"):
@@ -200,7 +230,7 @@ def test_the_estimator_fits_the_whole_pose():
     depth = est.estimate(item["image"], item["K"])
     pose = whole.estimate(item["image"], item["K"])
     pred, seen = whole.predict(item["image"], item["K"])
-    want = fit_pose(swab_mesh(), plain.R, plain.t, seen["K"], pred.mask[0] > 0.5)
+    want = fit_pose(swab_mesh(), plain.R, plain.t, seen["K"], pred.mask[0])  # probabilities
     assert want.moves > 0
     np.testing.assert_allclose(pose.R, want.R, atol=1e-12)
     np.testing.assert_allclose(pose.t, want.t, rtol=1e-12)

@@ -972,9 +972,10 @@ class PoseEstimator:
 
     def _read(self, pred: Any, index: int, item: dict[str, Any], mask: np.ndarray) -> tuple:
         """The vote on image ``index`` of ``pred`` and, for the silhouette fit (:attr:`mesh`),
-        the mask and other objects' pixels it compares with (None: a network of one object, or
-        no fit). With the amodal head, the pixels of the object's whole silhouette that the
-        mask leaves out are added to those that may hide it (something is in front there).
+        the mask's probabilities it compares with and the other objects' pixels (None: a
+        network of one object, or no fit). With the amodal head, the pixels of the object's
+        whole silhouette that the mask leaves out are added to those that may hide it
+        (something is in front there).
         With the item's extra views, each is the mean of this crop's and theirs in this crop's
         pixels: the keypoints by :func:`kdfvote.voting.fuse.mean_vote`, the probabilities pixel
         by pixel over the views that see the pixel."""
@@ -999,25 +1000,26 @@ class PoseEstimator:
         others, amodal = getattr(pred, "others", None), getattr(pred, "amodal", None)
         whole = None
         if not views:
-            fit_mask = mask
+            fit_mask = np.asarray(pred.mask[index], dtype=np.float64)
             others = None if others is None else np.asarray(others[index]) > 0.5
             if amodal is not None:
                 whole = amodal[index] > self.mask_threshold
         else:
             crops = [v["crop"] for v in views]
             fit_mask = _mean_in_crop(pred.mask[index], more.mask, crops, item["crop"])
-            fit_mask = fit_mask > self.mask_threshold
-            if not fit_mask.any():  # a sliver the other views do not see: this crop's own
-                fit_mask = mask
+            if not (fit_mask > self.mask_threshold).any():  # a sliver the others do not see
+                fit_mask = np.asarray(pred.mask[index], dtype=np.float64)
             if others is not None:
                 others = _mean_in_crop(others[index], more.others, crops, item["crop"]) > 0.5
             if amodal is not None:
                 whole = _mean_in_crop(amodal[index], more.amodal, crops, item["crop"])
                 whole = whole > self.mask_threshold
         if whole is not None:  # where the object is but is not seen: something is in front
-            hidden = whole & ~fit_mask
+            hidden = whole & ~(fit_mask > self.mask_threshold)
             others = hidden if others is None else others | hidden
-        return res, fit_mask, others
+        # the probabilities, not their threshold: the fit weighs each pixel by them and reads
+        # the outline between pixels (kdfvote.silhouette)
+        return res, np.clip(fit_mask, 0.0, 1.0), others
 
     def _scale_to_training(self, K: np.ndarray) -> float:
         """The factor that brings ``K``'s focal length to the training camera's (``rescale``),

@@ -15,6 +15,13 @@ LM-O crops the keypoints are several pixels off while the mask's outline is clos
 Occlusion: where the network sees one of its other objects (``others``), this object may be
 hidden, so a rendered pixel there is not counted against the fit; everywhere else a rendered
 pixel off the mask, or a mask pixel off the render, is. The score is that IoU.
+
+The mask may be the network's probabilities rather than their threshold: the score is then the
+soft IoU ``sum(p d) / (sum(d) + sum(p (1 - d)))`` of the probabilities ``p`` with the drawn
+silhouette ``d`` (the IoU itself for a 0/1 mask). A threshold moves the outline to whole pixels
+and weighs a pixel the network is unsure of as much as one it is sure of; the probabilities keep
+where between two pixels the outline falls, which at a 128 px crop is a per cent of depth a pixel.
+On the LM-O frames this took the shipped model from 27.6 to 29.7 % ADD(-S) (docs/evaluation.md).
 """
 
 from __future__ import annotations
@@ -46,8 +53,8 @@ class DepthFit:
 
     Attributes:
         scale: the factor the translation is multiplied by (1.0: the pose's own depth).
-        iou: the silhouette's IoU with the mask at that depth (pixels that may be hidden left
-            out), in [0, 1].
+        iou: the silhouette's IoU with the mask at that depth (soft, for probabilities; pixels
+            that may be hidden left out), in [0, 1].
         iou_before: the same at the pose's own depth.
     """
 
@@ -72,6 +79,23 @@ class PoseFit:
     iou: float
     iou_before: float
     moves: int
+
+
+def _mask_image(x: Any) -> np.ndarray:
+    """``mask`` as float64 weights: a bool mask as 0/1, or probabilities checked to be in [0, 1]."""
+    a = np.asarray(x)
+    if a.ndim != 2 or a.shape[0] < 1 or a.shape[1] < 1:
+        raise ValueError(f"mask: expected an (H, W) array, got shape {a.shape}")
+    if a.dtype == bool:
+        return a.astype(np.float64)
+    if not np.issubdtype(a.dtype, np.floating):
+        raise TypeError(f"mask: expected a bool array or float probabilities, got {a.dtype}")
+    a = a.astype(np.float64)
+    finite = bool(np.isfinite(a).all())
+    if not finite or a.min() < 0.0 or a.max() > 1.0:
+        got = f"values in [{np.nanmin(a)}, {np.nanmax(a)}]" + ("" if finite else " and NaN or inf")
+        raise ValueError(f"mask: expected probabilities in [0, 1], got {got}")
+    return a
 
 
 def _bool_image(x: Any, arg: str, shape: tuple[int, ...] | None = None) -> np.ndarray:
@@ -104,12 +128,13 @@ def _pose_ious(mesh, poses, K, mask, free, num_threads) -> np.ndarray:
 
     h, w = mask.shape
     renders = render_batch(mesh, [[p] for p in poses], K, w, h, num_threads=num_threads)
+    total = float(mask.sum())
     out = np.empty(len(poses))
     for i, r in enumerate(renders):
         drawn = r.mask(0) & free
-        inter = np.count_nonzero(drawn & mask)
-        union = np.count_nonzero(drawn | mask)
-        out[i] = inter / union if union else 0.0
+        inter = float(mask[drawn].sum())  # the soft IoU: the IoU itself for a 0/1 mask
+        union = np.count_nonzero(drawn) + total - inter
+        out[i] = inter / union if union > 0 else 0.0
     return out
 
 
@@ -121,10 +146,12 @@ def _checked(mesh, R, t, K, mask, others):
         raise TypeError(f"mesh: expected a kdfvote.data.mesh.Mesh, got {type(mesh).__name__}")
     R, t = _pose(R, t)
     K = check_intrinsics(K)
-    mask = _bool_image(mask, "mask")
+    mask = _mask_image(mask)
     if not mask.any():
         raise ValueError("mask: no object pixel to fit a silhouette to")
-    free = np.ones_like(mask) if others is None else ~_bool_image(others, "others", mask.shape)
+    free = (
+        np.ones(mask.shape, bool) if others is None else ~_bool_image(others, "others", mask.shape)
+    )
     return R, t, K, mask, free
 
 
@@ -145,7 +172,9 @@ def fit_depth(
         mesh: the object's :class:`kdfvote.data.mesh.Mesh`, in the pose's units.
         R, t: the pose (model to camera); ``t[2] > 0``.
         K: (3, 3) intrinsics of the image ``mask`` is in.
-        mask: (H, W) bool, the pixels the network gives the object.
+        mask: (H, W) bool, the pixels the network gives the object; or (H, W) float, the
+            network's probabilities that a pixel shows it, in [0, 1] (the soft IoU: see the
+            module docstring).
         others: (H, W) bool or None, the pixels it gives another of its objects: where this
             one may be hidden (not counted against a silhouette drawn there).
         num_threads: the renderer's threads (default: all cores).
@@ -156,8 +185,9 @@ def fit_depth(
         other (0.45 % apart): 32 renders at the mask's size.
 
     Raises:
-        ValueError: bad shapes, a pose behind the camera, an empty mask.
-        TypeError: masks that are not bool.
+        ValueError: bad shapes, a pose behind the camera, an empty mask, probabilities outside
+            [0, 1].
+        TypeError: a mask neither bool nor float, ``others`` not bool.
     """
     R, t, K, mask, free = _checked(mesh, R, t, K, mask, others)
     lo, hi = (math.log(v) for v in DEPTH_SEARCH)
@@ -224,8 +254,9 @@ def fit_pose(
         A :class:`PoseFit`; the starting pose (``moves`` 0) where nothing beats it.
 
     Raises:
-        ValueError: bad shapes, a pose behind the camera, an empty mask.
-        TypeError: masks that are not bool.
+        ValueError: bad shapes, a pose behind the camera, an empty mask, probabilities outside
+            [0, 1].
+        TypeError: a mask neither bool nor float, ``others`` not bool.
     """
     R, t, K, mask, free = _checked(mesh, R, t, K, mask, others)
     depth = fit_depth(mesh, R, t, K, mask, others, num_threads=num_threads)
