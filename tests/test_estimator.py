@@ -324,17 +324,23 @@ def test_views_average_the_masks_the_silhouette_fit_compares_with(item):
     assert len(view["views"]) == 1
     pred = net.predict_fields(view["image"])
     mask = pred.mask[0] > 0.5
-    _, fit_mask, others = est._read(pred, 0, view, mask)
+    _, fit_prob, others = est._read(pred, 0, view, mask)
     assert others is None  # a network of one object
+    assert fit_prob.dtype == np.float64 and 0.0 <= fit_prob.min() and fit_prob.max() <= 1.0
+    fit_mask = fit_prob > 0.5  # the probabilities, which the fit weighs (kdfvote.silhouette)
     shift = VIEW_SHIFTS[0][0] * 128  # px of the crop: the view looks further right
     assert 7 < shift < 8
     right = lambda m, n: np.pad(m, ((0, 0), (n, 0)))[:, :128]  # noqa: E731
     assert not (fit_mask & ~(mask & right(mask, 7))).any()
     assert not ((mask & right(mask, 8)) & ~fit_mask).any()
     assert fit_mask.sum() < mask.sum()
+    # where only one of the two crops gives the disk, the fit is half sure of it
+    one = (mask & ~right(mask, 7) & ~right(mask, 8)) | (~mask & right(mask, 7) & right(mask, 8))
+    assert one.sum() > 100
+    np.testing.assert_allclose(fit_prob[one], 0.5, atol=1e-6)
     single = PoseEstimator(net, seed=0, mesh=swab_mesh())
-    _, plain_mask, _ = single._read(pred, 0, single._prepare(item["image"], item["K"], roi), mask)
-    assert plain_mask is mask  # one view: the mask as it is
+    _, plain, _ = single._read(pred, 0, single._prepare(item["image"], item["K"], roi), mask)
+    np.testing.assert_array_equal(plain, pred.mask[0])  # one view: its probabilities as they are
 
 
 def test_views_that_miss_the_object_leave_the_fit_its_first_crop(item):
@@ -357,7 +363,7 @@ def test_views_that_miss_the_object_leave_the_fit_its_first_crop(item):
     view = est._prepare(item["image"], item["K"], roi)
     pred = net.predict_fields(view["image"])
     mask = pred.mask[0] > 0.5
-    _, fit_mask, _ = est._read(pred, 0, view, mask)
-    assert fit_mask is mask
+    _, fit_prob, _ = est._read(pred, 0, view, mask)
+    np.testing.assert_array_equal(fit_prob, pred.mask[0])  # the first crop's own (0.6 each)
     pose = est.estimate(item["image"], item["K"], roi=roi)
     assert pose.silhouette_iou is not None

@@ -72,8 +72,8 @@ class Pose:
             to drop poses (docs/pipeline.md); ``kdfvote eval`` and ``predict`` write it as the
             BOP CSV's score.
         silhouette_iou: with the estimator's ``mesh``, the IoU of the object's silhouette at
-            the pose with the network's mask, after the silhouette fit
-            (:mod:`kdfvote.silhouette`); None without a mesh.
+            the pose with the network's mask probabilities (the soft IoU of
+            :mod:`kdfvote.silhouette`), after the silhouette fit; None without a mesh.
     """
 
     R: np.ndarray
