@@ -448,7 +448,7 @@ def test_predict_views_average_shifted_crops(tmp_path, capsys):
         assert main([*argv, "--views", views, "--out", str(out)]) == 0
         poses[views] = json.loads((out / "poses.json").read_text())[str(img)]
     assert not np.allclose(poses["1"]["keypoints_2d"], poses["5"]["keypoints_2d"])
-    assert main([*argv, "--views", "7", "--out", str(tmp_path / "bad")]) == 2
+    assert main([*argv, "--views", "10", "--out", str(tmp_path / "bad")]) == 2
     assert "--views" in capsys.readouterr().err and not (tmp_path / "bad").exists()
 
 

@@ -300,10 +300,10 @@ def test_views_default_to_the_weights_and_are_checked(item):
     assert PoseEstimator(net).views == 3
     assert PoseEstimator(net, views=1).views == 1  # the argument wins
     assert PoseEstimator(net).with_views(5).views == 5
-    for bad, exc in ((0, ValueError), (6, ValueError), (2.0, TypeError), (True, TypeError)):
+    for bad, exc in ((0, ValueError), (10, ValueError), (2.0, TypeError), (True, TypeError)):
         with pytest.raises(exc, match="views"):
             PoseEstimator(net, views=bad)
-    net.checkpoint_meta["vote"] = {"views": 9}
+    net.checkpoint_meta["vote"] = {"views": 10}
     with pytest.raises(ValueError, match=r"meta\['vote'\]\['views'\]"):
         PoseEstimator(net)
     with pytest.raises(ValueError, match="views: 2 views need a network trained on object crops"):

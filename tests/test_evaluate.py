@@ -696,9 +696,9 @@ def test_cli_views_reach_the_estimators(tmp_path, capsys):
         assert json.loads(js.read_text())["settings"]["views"] == views
         runs[views] = json.loads(stem.with_suffix(".records.json").read_text())
     assert any(a["t"] != b["t"] for a, b in zip(runs[None], runs[3], strict=True))
-    assert main([*argv, "--views", "6", "--out", str(tmp_path / "x")]) == 2
+    assert main([*argv, "--views", "10", "--out", str(tmp_path / "x")]) == 2
     err = capsys.readouterr().err
-    assert "--views" in err and "[1, 5]" in err
+    assert "--views" in err and "[1, 9]" in err
     _swab_bop(tmp_path / "bop", n=1)
     swab = ["eval", "--pretrained", "swab=1", "--bop", str(tmp_path / "bop"), "--views", "2"]
     assert main([*swab, "--out", str(tmp_path / "y")]) == 2

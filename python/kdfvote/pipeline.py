@@ -11,6 +11,7 @@ from __future__ import annotations
 import copy
 import importlib.util
 import logging
+import math
 import os
 import warnings
 from dataclasses import asdict, dataclass, replace
@@ -43,9 +44,14 @@ __all__ = [
     "unlike_training",
 ]
 
+_D = 0.06 / math.sqrt(2.0)
 #: The shifts of the extra crops of ``PoseEstimator(views=)``, as fractions of the crop's side:
-#: right, left, down, up (the network trained on crops shifted up to 15 %).
-VIEW_SHIFTS = ((0.06, 0.0), (-0.06, 0.0), (0.0, 0.06), (0.0, -0.06))
+#: right, left, down, up, then the four diagonals, each 6 % (the network trained on crops
+#: shifted up to 15 %). ``views=n`` reads the crop around the box and the first n - 1 of these.
+VIEW_SHIFTS = (
+    (0.06, 0.0), (-0.06, 0.0), (0.0, 0.06), (0.0, -0.06),
+    (_D, _D), (-_D, -_D), (_D, -_D), (-_D, _D),
+)  # fmt: skip
 
 #: Defaults of :func:`pose_from_fields`: a keypoint PnP uses needs this many voters and inliers.
 MIN_VOTERS = 5
@@ -662,10 +668,10 @@ class PoseEstimator:
             this estimator with another.
         silhouette_fit: what that fit moves: ``"depth"``, along the line of sight only
             (:func:`kdfvote.silhouette.fit_depth`, 32 renders), or ``"pose"``, the depth and
-            then all six degrees of freedom (:func:`kdfvote.silhouette.fit_pose`, up to 560
+            then all six degrees of freedom (:func:`kdfvote.silhouette.fit_pose`, up to 812
             renders). Default ``meta["vote"]["silhouette_fit"]`` (the shipped LM-O model's,
             chosen on held-out renders: ``tools/lmo_views.py``), else ``"depth"``.
-        views: how many crops of the object an estimate reads (1 to 5): the crop around the box
+        views: how many crops of the object an estimate reads (1 to 9): the crop around the box
             and, from 2, ones shifted by 6 % of its side (:data:`VIEW_SHIFTS`). The keypoints
             voted in each are brought into the first one's pixels and averaged
             (:func:`kdfvote.voting.fuse.mean_vote`) before the pose, and the silhouette fit

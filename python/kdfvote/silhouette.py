@@ -41,10 +41,11 @@ _FINE = 11  # from the best coarse step's neighbour to its other one: 0.45 % apa
 
 #: :func:`fit_pose`'s first steps: the pixels the point the origin projects to moves along x and
 #: along y, the per cent the depth moves, the degrees the object turns about each camera axis.
-#: Each is halved when no move improves the match, three times.
+#: Each is halved when no move improves the match, four times (to 0.125 px, 0.125 %, 0.25 degrees:
+#: the soft IoU of a probability mask resolves the outline between pixels).
 POSE_STEPS = (2.0, 2.0, 4.0)
-_HALVINGS = 3
-_MAX_MOVES = 40  # moves in all: a bound on the renders (12 a round), reached by few
+_HALVINGS = 4
+_MAX_MOVES = 60  # moves in all: a bound on the renders (12 a round), reached by few
 
 
 @dataclass(frozen=True)
@@ -243,8 +244,8 @@ def fit_pose(
     From the depth fit's pose, each round renders the twelve moves of :data:`POSE_STEPS` (the
     point the origin projects to ± a step along x and along y, the depth ± a step, the object
     turned ± a step about each camera axis, about its own origin) and takes the best if it
-    improves the IoU; when none does, the steps are halved, three times at most. At most 40
-    moves and four rounds that find none (528 renders at the mask's size after the depth fit's
+    improves the IoU; when none does, the steps are halved, four times at most. At most 60
+    moves and five rounds that find none (780 renders at the mask's size after the depth fit's
     32); most fits take fewer.
 
     Args:

@@ -49,7 +49,7 @@ def add_views(p: argparse.ArgumentParser, what: str = "") -> None:
         "--views",
         type=positive_int,
         default=None,
-        help=f"{what}crops of the object each estimate reads, their keypoints averaged (1-5; "
+        help=f"{what}crops of the object each estimate reads, their keypoints averaged (1-9; "
         "default: the model's; PoseEstimator views)",
     )
 
