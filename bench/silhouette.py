@@ -1,6 +1,6 @@
 """Benchmark: what fitting the pose to the silhouette costs (``PoseEstimator(mesh=...)``,
 kdfvote.silhouette): the depth only (``silhouette_fit="depth"``), the whole pose (``"pose"``),
-and the whole pose from five crops (``views=5``, what the shipped model does).
+and the whole pose from nine crops (``views=9``, what the shipped model does).
 
 The shipped "lmo" model on real LM-O targets (``../shared/data/lmo``; timing, and a picture of
 what the fit does): the median wall time of one estimate from a GT box with the object's BOP
@@ -83,7 +83,9 @@ def main(argv=None) -> int:
     ap.add_argument("--targets", type=int, default=8, help="one per object, this many")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--threads", type=int, default=2)
-    ap.add_argument("--views", type=int, default=5, help="crops of the last timing")
+    ap.add_argument(
+        "--views", type=int, default=9, help="crops of the last timing (the shipped model's 9)"
+    )
     ap.add_argument("--data", type=Path, default=REPO.parent / "shared" / "data")
     ap.add_argument("--out", type=Path, default=RESULTS / "silhouette.json")
     args = ap.parse_args(argv)

@@ -288,6 +288,16 @@ def test_views_average_the_keypoints_of_shifted_crops(item):
     five = PoseEstimator(net, views=5, **kw).estimate(item["image"], item["K"], roi=roi)
     assert net.calls == [1, 4]  # the extra views in one batch
     np.testing.assert_allclose(five.keypoints_2d, plain.keypoints_2d, atol=0.3)
+    # the four diagonals after them: the sixth view alone pulls a sixth of its shift; all nine
+    # cancel again
+    net.calls.clear()
+    six = PoseEstimator(net, views=6, **kw).estimate(item["image"], item["K"], roi=roi)
+    diag = np.array(VIEW_SHIFTS[4]) * 1.3 * max(roi[2], roi[3])
+    assert diag[0] == diag[1] > 0 and np.hypot(*diag) == pytest.approx(shift)
+    np.testing.assert_allclose(six.keypoints_2d - plain.keypoints_2d, [diag / 6] * 4, atol=0.3)
+    nine = PoseEstimator(net, views=9, **kw).estimate(item["image"], item["K"], roi=roi)
+    assert net.calls == [1, 5, 1, 8]
+    np.testing.assert_allclose(nine.keypoints_2d, plain.keypoints_2d, atol=0.3)
     # estimate_many reads the same views
     many = PoseEstimator(net, views=2, **kw).estimate_many([item["image"]], [item["K"]], [roi])
     np.testing.assert_allclose(many[0].keypoints_2d, two.keypoints_2d, atol=1e-9)
