@@ -44,13 +44,14 @@ __all__ = [
     "unlike_training",
 ]
 
-_D = 0.06 / math.sqrt(2.0)
+_DIAGONAL = 0.06 / math.sqrt(2.0)  # each axis's part of a 6 % diagonal shift
 #: The shifts of the extra crops of ``PoseEstimator(views=)``, as fractions of the crop's side:
 #: right, left, down, up, then the four diagonals, each 6 % (the network trained on crops
 #: shifted up to 15 %). ``views=n`` reads the crop around the box and the first n - 1 of these.
 VIEW_SHIFTS = (
     (0.06, 0.0), (-0.06, 0.0), (0.0, 0.06), (0.0, -0.06),
-    (_D, _D), (-_D, -_D), (_D, -_D), (-_D, _D),
+    (_DIAGONAL, _DIAGONAL), (-_DIAGONAL, -_DIAGONAL),
+    (_DIAGONAL, -_DIAGONAL), (-_DIAGONAL, _DIAGONAL),
 )  # fmt: skip
 
 #: Defaults of :func:`pose_from_fields`: a keypoint PnP uses needs this many voters and inliers.
@@ -1006,26 +1007,26 @@ class PoseEstimator:
         others, amodal = getattr(pred, "others", None), getattr(pred, "amodal", None)
         whole = None
         if not views:
-            fit_mask = np.asarray(pred.mask[index], dtype=np.float64)
+            fit_prob = np.asarray(pred.mask[index], dtype=np.float64)
             others = None if others is None else np.asarray(others[index]) > 0.5
             if amodal is not None:
                 whole = amodal[index] > self.mask_threshold
         else:
             crops = [v["crop"] for v in views]
-            fit_mask = _mean_in_crop(pred.mask[index], more.mask, crops, item["crop"])
-            if not (fit_mask > self.mask_threshold).any():  # a sliver the others do not see
-                fit_mask = np.asarray(pred.mask[index], dtype=np.float64)
+            fit_prob = _mean_in_crop(pred.mask[index], more.mask, crops, item["crop"])
+            if not (fit_prob > self.mask_threshold).any():  # a sliver the others do not see
+                fit_prob = np.asarray(pred.mask[index], dtype=np.float64)
             if others is not None:
                 others = _mean_in_crop(others[index], more.others, crops, item["crop"]) > 0.5
             if amodal is not None:
                 whole = _mean_in_crop(amodal[index], more.amodal, crops, item["crop"])
                 whole = whole > self.mask_threshold
         if whole is not None:  # where the object is but is not seen: something is in front
-            hidden = whole & ~(fit_mask > self.mask_threshold)
+            hidden = whole & ~(fit_prob > self.mask_threshold)
             others = hidden if others is None else others | hidden
         # the probabilities, not their threshold: the fit weighs each pixel by them and reads
         # the outline between pixels (kdfvote.silhouette)
-        return res, np.clip(fit_mask, 0.0, 1.0), others
+        return res, np.clip(fit_prob, 0.0, 1.0), others
 
     def _scale_to_training(self, K: np.ndarray) -> float:
         """The factor that brings ``K``'s focal length to the training camera's (``rescale``),
@@ -1142,7 +1143,7 @@ class PoseEstimator:
         mask = pred.mask[index] > self.mask_threshold
         if not mask.any():
             raise ValueError("image: the network found no object pixel (empty mask)")
-        res, fit_mask, others = self._read(pred, index, item, mask)
+        res, fit_prob, others = self._read(pred, index, item, mask)
         pose = pose_from_keypoints(
             spread_keypoints(res, self.keypoint_scale),
             item["K"],
@@ -1152,7 +1153,7 @@ class PoseEstimator:
             **self.pose_kwargs,
         )
         if self.mesh is not None:
-            pose = self._fit_silhouette(pose, item["K"], fit_mask, others)
+            pose = self._fit_silhouette(pose, item["K"], fit_prob, others)
         self._check_depth(pose)
         if "crop" in item:
             A = np.asarray(item["crop"], dtype=np.float64)
@@ -1160,12 +1161,12 @@ class PoseEstimator:
             pose = replace(pose, keypoints_2d=kp)
         return pose
 
-    def _fit_silhouette(self, pose: Pose, K: Any, mask: np.ndarray, others: Any) -> Pose:
+    def _fit_silhouette(self, pose: Pose, K: Any, prob: np.ndarray, others: Any) -> Pose:
         """The pose with its depth, or all of it (:attr:`silhouette_fit`), fitted to the mask's
-        outline (:attr:`mesh`)."""
+        probabilities ``prob`` (:attr:`mesh`; the soft IoU of :mod:`kdfvote.silhouette`)."""
         from .silhouette import fit_depth, fit_pose
 
-        args = (self.mesh, pose.R, pose.t, K, mask, others)
+        args = (self.mesh, pose.R, pose.t, K, prob, others)
         if self.silhouette_fit == "pose":
             fit = fit_pose(*args, num_threads=self._threads())
             return replace(pose, R=fit.R, t=fit.t, silhouette_iou=fit.iou)
