@@ -1,6 +1,6 @@
 """Benchmark: what fitting the pose to the silhouette costs (``PoseEstimator(mesh=...)``,
 kdfvote.silhouette): the depth only (``silhouette_fit="depth"``), the whole pose (``"pose"``),
-and the whole pose from nine crops (``views=9``, what the shipped model does).
+and the whole pose from the crops the shipped model reads (``views``, nine).
 
 The shipped "lmo" model on real LM-O targets (``../shared/data/lmo``; timing, and a picture of
 what the fit does): the median wall time of one estimate from a GT box with the object's BOP
@@ -84,7 +84,7 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument(
-        "--views", type=int, default=9, help="crops of the last timing (the shipped model's 9)"
+        "--views", type=int, default=None, help="crops of the last timing (default: the model's)"
     )
     ap.add_argument("--data", type=Path, default=REPO.parent / "shared" / "data")
     ap.add_argument("--out", type=Path, default=RESULTS / "silhouette.json")
@@ -96,11 +96,13 @@ def main(argv=None) -> int:
     from kdfvote.data.bop import BOPDataset
     from kdfvote.pipeline import VIEW_SHIFTS, PoseEstimator
 
-    if not 1 <= args.views <= len(VIEW_SHIFTS) + 1:
+    if args.views is not None and not 1 <= args.views <= len(VIEW_SHIFTS) + 1:
         ap.error(f"--views: expected a count in 1-{len(VIEW_SHIFTS) + 1}, got {args.views}")
 
     bop = BOPDataset(args.data / "lmo", split="test", targets="test_targets_bop19.json")
     base = PoseEstimator.pretrained("lmo", obj_id=bop.obj_ids[0], num_threads=args.threads)
+    if args.views is None:  # what the shipped model reads (meta["vote"]["views"])
+        args.views = base.views
     load0 = os.getloadavg()
     rows, panels, seen = [], [], set()
     for i in range(len(bop)):  # the first target of each object, then of each again
