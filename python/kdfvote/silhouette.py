@@ -82,11 +82,16 @@ class PoseFit:
     moves: int
 
 
-def _mask_image(x: Any) -> np.ndarray:
-    """``mask`` as float64 weights: a bool mask as 0/1, or probabilities checked to be in [0, 1]."""
+def _image(x: Any, arg: str) -> np.ndarray:
     a = np.asarray(x)
     if a.ndim != 2 or a.shape[0] < 1 or a.shape[1] < 1:
-        raise ValueError(f"mask: expected an (H, W) array, got shape {a.shape}")
+        raise ValueError(f"{arg}: expected an (H, W) array, got shape {a.shape}")
+    return a
+
+
+def _mask_image(x: Any) -> np.ndarray:
+    """``mask`` as float64 weights: a bool mask as 0/1, or probabilities checked to be in [0, 1]."""
+    a = _image(x, "mask")
     if a.dtype == bool:
         return a.astype(np.float64)
     if not np.issubdtype(a.dtype, np.floating):
@@ -100,9 +105,7 @@ def _mask_image(x: Any) -> np.ndarray:
 
 
 def _bool_image(x: Any, arg: str, shape: tuple[int, ...] | None = None) -> np.ndarray:
-    a = np.asarray(x)
-    if a.ndim != 2 or a.shape[0] < 1 or a.shape[1] < 1:
-        raise ValueError(f"{arg}: expected an (H, W) array, got shape {a.shape}")
+    a = _image(x, arg)
     if shape is not None and a.shape != shape:
         raise ValueError(f"{arg}: expected the mask's shape {shape}, got {a.shape}")
     if a.dtype != bool:
