@@ -75,11 +75,11 @@ def test_probabilities_fix_the_depth_between_pixels(box, truth):
     """A float mask is weighed pixel by pixel (the soft IoU): 0/1 floats fit as the bool mask
     does; the share of each outline pixel the object covers puts the depth within 0.2 %, where
     the same map's threshold at 0.5 moves the outline to whole pixels and errs more."""
+    cover = _coverage(box, T)
     for off in (0.93, 1.05):
         as_bool = fit_depth(box, R, T * off, K, truth)
         as_float = fit_depth(box, R, T * off, K, truth.astype(np.float32))
         assert as_float == as_bool
-        cover = _coverage(box, T)
         soft = abs(fit_depth(box, R, T * off, K, cover).scale * off - 1)
         hard = abs(fit_depth(box, R, T * off, K, cover >= 0.5).scale * off - 1)
         assert soft < 0.002 and soft < hard / 2, (off, soft, hard)
