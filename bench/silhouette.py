@@ -11,7 +11,8 @@ else runs on it (the load average is printed).
 Prints a table; writes bench/results/silhouette.json (atomically) and bench/results/
 silhouette.png: per target, the network's mask (grey), the pixels of its other objects (blue),
 the silhouette at the keypoint pose (red outline) and at the pose fitted whole (green), with
-each one's ADD error against the annotation, in per cent of the object's diameter.
+each one's ADD(-S) error against the annotation (ADD-S for the eggbox and glue), in per cent of
+the object's diameter.
 
     python bench/silhouette.py [--targets 8] [--repeats 3] [--threads 2] [--data ../shared/data]
 """
@@ -46,12 +47,14 @@ def median_s(fn, repeats: int) -> float:
 
 
 def add_percent(pose, item, mesh) -> float:
-    """The pose's ADD error against the annotation, in per cent of the object's diameter."""
-    from kdfvote.evaluation.metrics import add
+    """The pose's ADD(-S) error against the annotation (ADD-S for LM-O's symmetric eggbox and
+    glue, as ``kdfvote eval`` scores them), in per cent of the object's diameter."""
+    from kdfvote.evaluation.metrics import LMO_SYMMETRIC_IDS, add_s
 
     pts = mesh.vertices[:: max(1, len(mesh.vertices) // 2000)]
     t = np.ravel(item["t"])
-    return 100 * float(add(pose.R, pose.t, item["R"], t, pts)) / mesh.diameter
+    sym = int(item["obj_id"]) in LMO_SYMMETRIC_IDS
+    return 100 * float(add_s(pose.R, pose.t, item["R"], t, pts, symmetric=sym)) / mesh.diameter
 
 
 def panel(est, item, plain, fitted):
@@ -73,7 +76,7 @@ def panel(est, item, plain, fitted):
         contours, _ = cv2.findContours(sil, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
         cv2.drawContours(img, contours, -1, colour, 1)
     big = cv2.resize(img, (2 * w, 2 * h), interpolation=cv2.INTER_NEAREST)
-    title = (f"obj {item['obj_id']}: ADD {add_percent(plain, item, est.mesh):.0f} % -> "
+    title = (f"obj {item['obj_id']}: ADD(-S) {add_percent(plain, item, est.mesh):.0f} % -> "
              f"{add_percent(fitted, item, est.mesh):.0f} % of d")  # fmt: skip
     return viz.titled(big, title)
 
@@ -136,7 +139,7 @@ def main(argv=None) -> int:
     ratios = {k: statistics.median(r[f"{k}_s"] / r["plain_s"] for r in rows) for k in FITS}
     print(
         "| target | estimate s | depth fit s | ratio | pose fit s | ratio | "
-        f"+ {args.views} views s | ratio | ADD, % of d: keypoints | depth fit | pose fit |"
+        f"+ {args.views} views s | ratio | ADD(-S), % of d: keypoints | depth fit | pose fit |"
     )
     print("|:--|--:|--:|--:|--:|--:|--:|--:|--:|--:|--:|")
     for r in rows:

@@ -150,6 +150,17 @@ def _depth_pct(rows: list[dict[str, float]]) -> list[float]:
     return [float(v) for v in np.percentile(d, [25, 50, 75]) * 100] if d else [np.nan] * 3
 
 
+def _strict(value: Any) -> Any:
+    """``value`` with NaN and inf (a setting with no estimate) as null: strict JSON."""
+    if isinstance(value, dict):
+        return {k: _strict(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_strict(v) for v in value]
+    if isinstance(value, float) and not np.isfinite(value):
+        return None
+    return value
+
+
 def main(argv=None) -> int:
     data = ROOT.parent / "shared" / "data"
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -208,7 +219,7 @@ def main(argv=None) -> int:
     if a.json is not None:
         from kdfvote._io import atomic_write
 
-        atomic_write(a.json, json.dumps(out, indent=1))
+        atomic_write(a.json, json.dumps(_strict(out), indent=1, allow_nan=False))
         print(f"wrote {a.json}")
     return 0
 

@@ -211,7 +211,7 @@ def main(argv=None) -> int:
         metavar="W",
         help="with --average: one weight per network, CHECKPOINT's first (uniform by default)",
     )
-    p.add_argument("--views", type=int, default=None, help="crops per estimate to store (1-5)")
+    p.add_argument("--views", type=int, default=None, help="crops per estimate to store (1-9)")
     p.add_argument("--silhouette-fit", default=None, help="the fit to store: depth or pose")
     p.add_argument("--root", type=Path, default=ROOT.parent / "shared/data/lmo",
                    help="the folder of models/ for --keypoint-scale")  # fmt: skip
